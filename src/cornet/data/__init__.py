@@ -1,0 +1,1 @@
+"""Datasets: the BOP format on disk, and torch datasets for training."""

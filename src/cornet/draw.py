@@ -1,0 +1,146 @@
+"""Pictures: corners on a model, 3D boxes and contours at poses, detections on images."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+from cornet.corners import Corners
+from cornet.geometry import Camera, Pose, look_at, project
+from cornet.mesh import CadModel
+from cornet.render import Material, RenderObject, get_renderer
+
+AXIS_COLORS = ((230, 40, 40), (40, 200, 40), (50, 90, 255))  # a1 red, a2 green, a3 blue
+CONVEX_COLOR = (255, 210, 0)
+CONCAVE_COLOR = (230, 0, 230)
+GT_COLOR = (40, 220, 40)
+ESTIMATE_COLOR = (40, 110, 255)
+BOX_EDGES = (
+    (0, 1),
+    (2, 3),
+    (4, 5),
+    (6, 7),
+    (0, 2),
+    (1, 3),
+    (4, 6),
+    (5, 7),
+    (0, 4),
+    (1, 5),
+    (2, 6),
+    (3, 7),
+)
+
+
+def _point(xy: np.ndarray) -> tuple[int, int]:
+    return round(float(xy[0])), round(float(xy[1]))
+
+
+def viewing_pose(
+    model: CadModel, camera: Camera, direction: np.ndarray, fill: float = 0.95
+) -> Pose:
+    """A pose showing ``model`` whole, seen from ``direction`` (3,) (model frame)."""
+    lo, hi = model.bounding_box
+    center = (lo + hi) / 2
+    distance = (
+        model.diameter * max(camera.fx, camera.fy) / (fill * min(camera.size))
+        + 0.5 * model.diameter
+    )
+    direction = np.asarray(direction, float) / np.linalg.norm(direction)
+    up = np.array([0.0, 0.0, 1.0]) if abs(direction[2]) < 0.95 else np.array([0.0, 1.0, 0.0])
+    return look_at(center + distance * direction, center, up)
+
+
+def corners_picture(
+    model: CadModel,
+    corners: Corners,
+    axis_length: float,
+    size: tuple[int, int] = (640, 480),
+    directions: tuple[tuple[float, float, float], ...] = ((1, -1.2, 0.9), (-1, 1.2, -0.9)),
+) -> np.ndarray:
+    """Views of ``model`` with each corner's apex (yellow convex, magenta concave) and axes
+    a1, a2, a3 (red, green, blue, ``axis_length`` mm long); hidden corners drawn thin.
+
+    Returns:
+        (H, W · views, 3) uint8 RGB.
+    """
+    width, height = size
+    f = 1.2 * width
+    camera = Camera(np.array([[f, 0, width / 2], [0, f, height / 2], [0, 0, 1]]), width, height)
+    renderer = get_renderer()
+    views = []
+    for direction in directions:
+        pose = viewing_pose(model, camera, np.array(direction))
+        out = renderer.render(
+            [RenderObject(model, pose, Material((0.75, 0.75, 0.78), 0.15, 30))],
+            camera,
+            background=(1.0, 1.0, 1.0),
+        )
+        image = out.rgb.copy()
+        apex_cam = pose.apply(corners.apex)
+        apex_px = project(corners.apex, pose, camera)
+        ends = corners.apex[:, None, :] + axis_length * corners.axes
+        ends_px = project(ends, pose, camera)
+        for i in range(len(corners)):
+            u, v = np.round(apex_px[i]).astype(int)
+            inside = 0 <= u < width and 0 <= v < height
+            rendered = out.depth[v, u] if inside else 0.0
+            visible = inside and rendered > 0 and apex_cam[i, 2] <= rendered + 0.01 * model.diameter
+            thickness = 2 if visible else 1
+            for k in range(3):
+                color = (
+                    AXIS_COLORS[k] if visible else tuple(int(c * 0.4 + 150) for c in AXIS_COLORS[k])
+                )
+                cv2.line(
+                    image, _point(apex_px[i]), _point(ends_px[i, k]), color, thickness, cv2.LINE_AA
+                )
+            dot = CONVEX_COLOR if corners.convex[i] else CONCAVE_COLOR
+            cv2.circle(image, _point(apex_px[i]), 4 if visible else 2, dot, -1, cv2.LINE_AA)
+        views.append(image)
+    sheet = np.concatenate(views, axis=1)
+    label = (
+        f"{model.name}: {len(corners)} corners ({int(corners.convex.sum())} convex yellow, "
+        f"{int((~corners.convex).sum())} concave magenta); axes a1 a2 a3 = red green blue"
+    )
+    cv2.putText(sheet, label, (8, 20), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (0, 0, 0), 1, cv2.LINE_AA)
+    return sheet
+
+
+def draw_box(
+    image: np.ndarray, model: CadModel, pose: Pose, camera: Camera, color, thickness: int = 2
+):
+    """Draw the model's 3D bounding box at ``pose`` on ``image`` (in place)."""
+    corners = model.bbox_corners()
+    if np.any(pose.apply(corners)[:, 2] <= 1.0):
+        return image
+    pts = project(corners, pose, camera)
+    for a, b in BOX_EDGES:
+        cv2.line(image, _point(pts[a]), _point(pts[b]), color, thickness, cv2.LINE_AA)
+    return image
+
+
+def draw_contour(image: np.ndarray, mask: np.ndarray, color, thickness: int = 1):
+    """Draw the outline of a boolean mask on ``image`` (in place)."""
+    contours, _ = cv2.findContours(mask.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+    cv2.drawContours(image, contours, -1, color, thickness, cv2.LINE_AA)
+    return image
+
+
+def draw_control_points(
+    image: np.ndarray, points: np.ndarray, box: np.ndarray | None = None, thickness: int = 1
+):
+    """Draw one corner's 7 control points (7, 2): apex dot, axes ±a_k in red/green/blue."""
+    apex = _point(points[0])
+    for k in range(3):
+        cv2.line(image, apex, _point(points[1 + k]), AXIS_COLORS[k], thickness + 1, cv2.LINE_AA)
+        cv2.line(
+            image,
+            apex,
+            _point(points[4 + k]),
+            tuple(c // 2 for c in AXIS_COLORS[k]),
+            thickness,
+            cv2.LINE_AA,
+        )
+    cv2.circle(image, apex, 3, CONVEX_COLOR, -1, cv2.LINE_AA)
+    if box is not None:
+        cv2.rectangle(image, _point(box[:2]), _point(box[2:]), (255, 255, 255), 1)
+    return image

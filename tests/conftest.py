@@ -1,0 +1,53 @@
+"""Shared fixtures: small meshes with known corners, and the bundled T-LESS models."""
+
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+import pytest
+import trimesh
+
+from cornet.mesh import CadModel, from_trimesh
+
+
+def l_block(height: float = 30.0) -> CadModel:
+    """An L-shaped prism: outline (0,0) (60,0) (60,20) (20,20) (20,50) (0,50), z in [0, h].
+
+    The reflex vertex of the outline, (20, 20), gives the two concave corners.
+    """
+    outline = np.array([[0, 0], [60, 0], [60, 20], [20, 20], [20, 50], [0, 50]], float)
+    triangles = np.array([[0, 1, 2], [0, 2, 3], [0, 3, 4], [0, 4, 5]])
+    mesh = trimesh.creation.extrude_triangulation(outline, triangles, height=height)
+    return from_trimesh(mesh, "l_block")
+
+
+def chamfered_box(half: tuple[float, float, float] = (30, 20, 15), width: float = 1.0) -> CadModel:
+    """A box whose 12 edges and 8 corners are cut by chamfers ``width`` mm wide."""
+    a, b, c = half
+    w = width
+    points = []
+    for sx in (-1, 1):
+        for sy in (-1, 1):
+            for sz in (-1, 1):
+                points += [
+                    (sx * a, sy * (b - w), sz * (c - w)),
+                    (sx * (a - w), sy * b, sz * (c - w)),
+                    (sx * (a - w), sy * (b - w), sz * c),
+                ]
+    return from_trimesh(trimesh.convex.convex_hull(np.array(points)), "chamfered_box")
+
+
+def cylinder(radius: float = 20.0, height: float = 50.0, sections: int = 64) -> CadModel:
+    return from_trimesh(trimesh.creation.cylinder(radius, height, sections=sections), "cylinder")
+
+
+@pytest.fixture(scope="session")
+def tless_models():
+    """The ten bundled T-LESS models, by obj id."""
+    from cornet.assets import NEW_OBJECTS, TRAINING_OBJECTS, tless_model_path
+    from cornet.mesh import MeshWarning, load_mesh
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", MeshWarning)  # obj 7 has 8 non-manifold edges
+        return {i: load_mesh(tless_model_path(i)) for i in TRAINING_OBJECTS + NEW_OBJECTS}
