@@ -40,10 +40,7 @@ def test_box_has_eight_convex_corners_with_frames_along_its_edges():
     assert len(corners) == 8
     assert corners.convex.all()
     expected = {
-        (5 + sx * 20, -3 + sy * 15, 2 + sz * 10)
-        for sx in (-1, 1)
-        for sy in (-1, 1)
-        for sz in (-1, 1)
+        (5 + sx * 20, -3 + sy * 15, 2 + sz * 10) for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)
     }
     assert {tuple(np.round(p, 6)) for p in corners.apex} == expected
     _assert_axis_aligned_frames(corners, np.array([5.0, -3.0, 2.0]))
@@ -142,9 +139,7 @@ def _assert_near_box(corners, model) -> None:
 
 
 @pytest.mark.parametrize("obj_id", [6, 7, 8, 19, 20, 25, 26, 27, 28, 29])
-def test_bundled_tless_training_and_new_objects_have_a_plausible_number_of_corners(
-    tless_models, obj_id
-):
+def test_bundled_tless_training_and_new_objects_have_a_plausible_number_of_corners(tless_models, obj_id):
     corners = extract_corners(tless_models[obj_id])
     assert 8 <= len(corners) <= 250
     assert np.allclose(np.linalg.det(corners.axes), 1.0)

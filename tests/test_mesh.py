@@ -75,15 +75,11 @@ def test_non_manifold_mesh_warns_and_still_loads(tmp_path):
     # A fin sharing one edge of the box makes that edge belong to three faces.
     v = a.vertices
     edge = [i for i in range(8) if v[i, 0] > 0 and v[i, 1] > 0]
-    fin = trimesh.Trimesh(
-        np.vstack([v, v[edge[0]] + [30, 30, 0]]), [[edge[0], edge[1], 8]], process=False
-    )
+    fin = trimesh.Trimesh(np.vstack([v, v[edge[0]] + [30, 30, 0]]), [[edge[0], edge[1], 8]], process=False)
     path = tmp_path / "fin.ply"
     trimesh.util.concatenate([a, fin]).export(path)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         model = load_mesh(path)
-    assert any(
-        issubclass(w.category, MeshWarning) and "not manifold" in str(w.message) for w in caught
-    )
+    assert any(issubclass(w.category, MeshWarning) and "not manifold" in str(w.message) for w in caught)
     assert len(model.faces) == 13

@@ -147,14 +147,10 @@ def _run_info(args) -> int:
     for index, path in enumerate(args.models, start=1):
         model = _load_model(path, args.scale)
         info = model.info()
-        line = (
-            f"{model.name}: diameter {info.diameter:.2f} mm, size {info.size_xyz.round(1).tolist()}"
-        )
+        line = f"{model.name}: diameter {info.diameter:.2f} mm, size {info.size_xyz.round(1).tolist()}"
         if not args.no_symmetries:
             found = find_symmetries(model, tolerance=args.tolerance)
-            info = replace(
-                info, symmetries_discrete=found.discrete, symmetries_continuous=found.continuous
-            )
+            info = replace(info, symmetries_discrete=found.discrete, symmetries_continuous=found.continuous)
             counts = f"{len(found.discrete)} discrete, {len(found.continuous)} continuous"
             line += f", symmetries: {counts}"
         infos[_obj_id(path, index)] = info

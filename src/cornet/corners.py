@@ -246,15 +246,11 @@ def _distances_over_surface(model: CadModel, planes: list[_Plane], reach: float)
     graph = coo_matrix((lengths, (edges[:, 0], edges[:, 1])), shape=(n, n)).tocsr()
     out = np.full((len(planes), n), np.inf)
     for index, plane in enumerate(planes):
-        out[index] = dijkstra(
-            graph, directed=False, indices=plane.vertex_ids, limit=reach, min_only=True
-        )
+        out[index] = dijkstra(graph, directed=False, indices=plane.vertex_ids, limit=reach, min_only=True)
     return out
 
 
-def _shared_boundary(
-    planes: list[_Plane], distances: np.ndarray, i: int, j: int, reach: float
-) -> np.ndarray:
+def _shared_boundary(planes: list[_Plane], distances: np.ndarray, i: int, j: int, reach: float) -> np.ndarray:
     """Vertices (K, 3) of either region within ``reach`` of the other, over the surface."""
     a, b = planes[i], planes[j]
     near_b = a.vertices[distances[j, a.vertex_ids] < reach]
@@ -329,9 +325,7 @@ def extract_corners(
                 found.append(corner)
     if not found:
         return Corners.empty()
-    apex, axes, convex, edge_convex, edge_length, outward = (
-        np.array(v) for v in zip(*found, strict=True)
-    )
+    apex, axes, convex, edge_convex, edge_length, outward = (np.array(v) for v in zip(*found, strict=True))
     corners = Corners(apex, axes, convex, edge_convex, edge_length, outward)
     corners = _drop_duplicates(corners, reach)
     order = np.lexsort(np.round(corners.apex, 3).T)

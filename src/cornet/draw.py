@@ -35,16 +35,11 @@ def _point(xy: np.ndarray) -> tuple[int, int]:
     return round(float(xy[0])), round(float(xy[1]))
 
 
-def viewing_pose(
-    model: CadModel, camera: Camera, direction: np.ndarray, fill: float = 0.95
-) -> Pose:
+def viewing_pose(model: CadModel, camera: Camera, direction: np.ndarray, fill: float = 0.95) -> Pose:
     """A pose showing ``model`` whole, seen from ``direction`` (3,) (model frame)."""
     lo, hi = model.bounding_box
     center = (lo + hi) / 2
-    distance = (
-        model.diameter * max(camera.fx, camera.fy) / (fill * min(camera.size))
-        + 0.5 * model.diameter
-    )
+    distance = model.diameter * max(camera.fx, camera.fy) / (fill * min(camera.size)) + 0.5 * model.diameter
     direction = np.asarray(direction, float) / np.linalg.norm(direction)
     up = np.array([0.0, 0.0, 1.0]) if abs(direction[2]) < 0.95 else np.array([0.0, 1.0, 0.0])
     return look_at(center + distance * direction, center, up)
@@ -87,12 +82,8 @@ def corners_picture(
             visible = inside and rendered > 0 and apex_cam[i, 2] <= rendered + 0.01 * model.diameter
             thickness = 2 if visible else 1
             for k in range(3):
-                color = (
-                    AXIS_COLORS[k] if visible else tuple(int(c * 0.4 + 150) for c in AXIS_COLORS[k])
-                )
-                cv2.line(
-                    image, _point(apex_px[i]), _point(ends_px[i, k]), color, thickness, cv2.LINE_AA
-                )
+                color = AXIS_COLORS[k] if visible else tuple(int(c * 0.4 + 150) for c in AXIS_COLORS[k])
+                cv2.line(image, _point(apex_px[i]), _point(ends_px[i, k]), color, thickness, cv2.LINE_AA)
             dot = CONVEX_COLOR if corners.convex[i] else CONCAVE_COLOR
             cv2.circle(image, _point(apex_px[i]), 4 if visible else 2, dot, -1, cv2.LINE_AA)
         views.append(image)
@@ -105,9 +96,7 @@ def corners_picture(
     return sheet
 
 
-def draw_box(
-    image: np.ndarray, model: CadModel, pose: Pose, camera: Camera, color, thickness: int = 2
-):
+def draw_box(image: np.ndarray, model: CadModel, pose: Pose, camera: Camera, color, thickness: int = 2):
     """Draw the model's 3D bounding box at ``pose`` on ``image`` (in place)."""
     corners = model.bbox_corners()
     if np.any(pose.apply(corners)[:, 2] <= 1.0):

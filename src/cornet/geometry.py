@@ -40,13 +40,9 @@ class Camera:
         if not np.all(np.isfinite(K)):
             raise GeometryError(f"camera K must be finite. Got {K.tolist()}")
         if K[0, 0] <= 0 or K[1, 1] <= 0:
-            raise GeometryError(
-                f"camera focal lengths must be positive. Got fx={K[0, 0]}, fy={K[1, 1]}"
-            )
+            raise GeometryError(f"camera focal lengths must be positive. Got fx={K[0, 0]}, fy={K[1, 1]}")
         if int(self.width) <= 0 or int(self.height) <= 0:
-            raise GeometryError(
-                f"camera image size must be positive. Got {self.width}x{self.height}"
-            )
+            raise GeometryError(f"camera image size must be positive. Got {self.width}x{self.height}")
         object.__setattr__(self, "K", K)
         object.__setattr__(self, "width", int(self.width))
         object.__setattr__(self, "height", int(self.height))

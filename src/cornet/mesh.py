@@ -169,14 +169,10 @@ def load_mesh(path: str | Path, scale: float | None = None, name: str | None = N
     try:
         loaded = trimesh.load(path, process=False)
     except Exception as error:  # trimesh raises many types for corrupt files
-        raise MeshError(
-            f"{path}: cannot read it as a mesh ({type(error).__name__}: {error})"
-        ) from None
+        raise MeshError(f"{path}: cannot read it as a mesh ({type(error).__name__}: {error})") from None
     if isinstance(loaded, trimesh.Scene):
         geometries = [g for g in loaded.dump() if isinstance(g, trimesh.Trimesh)]
-        if not geometries and any(
-            isinstance(g, trimesh.PointCloud) for g in loaded.geometry.values()
-        ):
+        if not geometries and any(isinstance(g, trimesh.PointCloud) for g in loaded.geometry.values()):
             raise MeshError(f"{path}: holds a point cloud, not a mesh: cornet needs triangle faces")
         loaded = trimesh.util.concatenate(geometries) if geometries else None
     if isinstance(loaded, trimesh.PointCloud):
@@ -203,8 +199,7 @@ def load_mesh(path: str | Path, scale: float | None = None, name: str | None = N
 
     if not mesh.is_winding_consistent:
         warnings.warn(
-            f"{path}: faces are not consistently oriented; convex/concave labels of corners "
-            f"may be wrong",
+            f"{path}: faces are not consistently oriented; convex/concave labels of corners may be wrong",
             MeshWarning,
             stacklevel=2,
         )
@@ -218,6 +213,30 @@ def load_mesh(path: str | Path, scale: float | None = None, name: str | None = N
             stacklevel=2,
         )
     return CadModel(vertices, np.asarray(mesh.faces), name=name or path.stem, path=path)
+
+
+def simplify(model: CadModel, cell: float) -> CadModel:
+    """A coarser copy of ``model`` by vertex clustering on a grid of ``cell`` mm.
+
+    Every vertex moves by less than ``cell`` · √3; faces that collapse are dropped. Fast, and
+    enough for renderings whose pixels are larger than ``cell`` (pose scoring).
+    """
+    if cell <= 0:
+        return model
+    keys = np.floor((model.vertices - model.vertices.min(0)) / cell).astype(np.int64)
+    _, cluster, counts = np.unique(keys, axis=0, return_inverse=True, return_counts=True)
+    cluster = cluster.ravel()
+    sums = np.zeros((len(counts), 3))
+    np.add.at(sums, cluster, model.vertices)
+    vertices = sums / counts[:, None]
+    faces = cluster[model.faces]
+    keep = (faces[:, 0] != faces[:, 1]) & (faces[:, 1] != faces[:, 2]) & (faces[:, 0] != faces[:, 2])
+    faces = faces[keep]
+    _, first = np.unique(np.sort(faces, axis=1), axis=0, return_index=True)
+    faces = faces[np.sort(first)]
+    if len(faces) == 0:
+        return model
+    return CadModel(vertices, faces, name=f"{model.name}@{cell:g}mm", path=model.path)
 
 
 def box_mesh(size: tuple[float, float, float], center: tuple[float, float, float] = (0, 0, 0)):

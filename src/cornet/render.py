@@ -171,14 +171,30 @@ void main() {
 }
 """
 
-# The scoring path: depth and normals only, no lights.
+# The scoring path: depth and normals only, from shared (indexed) vertices; the flat
+# normal comes from screen-space derivatives of the position, so it faces the camera.
+_GEOMETRY_VERTEX_SHADER = """
+#version 330
+uniform mat4 projection;
+uniform mat3 rotation;
+uniform vec3 translation;
+in vec3 in_position;
+out vec3 v_position;
+void main() {
+    vec3 p = rotation * in_position + translation;
+    v_position = p;
+    gl_Position = projection * vec4(p, 1.0);
+}
+"""
+
 _GEOMETRY_FRAGMENT_SHADER = """
 #version 330
 in vec3 v_position;
-in vec3 v_normal;
 layout(location = 0) out vec4 out_geometry;
 void main() {
-    out_geometry = vec4(normalize(v_normal), v_position.z);
+    vec3 n = normalize(cross(dFdx(v_position), dFdy(v_position)));
+    if (dot(n, v_position) > 0.0) n = -n;
+    out_geometry = vec4(n, v_position.z);
 }
 """
 
@@ -212,6 +228,18 @@ def _flat_vertices(model: CadModel) -> np.ndarray:
     return data.reshape(-1, 6).astype(np.float32)
 
 
+@dataclass(eq=False)
+class _GpuMesh:
+    """A model's buffers on the GL side: flat-shaded copy, and indexed positions."""
+
+    model: CadModel
+    buffers: tuple
+    shaded: object
+    geometry: object
+    vertex_count: int
+    closed: bool
+
+
 class Renderer:
     """Renders meshes at poses. Use :func:`get_renderer` for the per-process instance."""
 
@@ -226,18 +254,16 @@ class Renderer:
                 f"renders with Mesa's llvmpipe or a GPU driver; install libegl1 / mesa"
             ) from error
         ctx = self._ctx
-        self._mesh_program = ctx.program(
-            vertex_shader=_VERTEX_SHADER, fragment_shader=_FRAGMENT_SHADER
-        )
+        self._mesh_program = ctx.program(vertex_shader=_VERTEX_SHADER, fragment_shader=_FRAGMENT_SHADER)
         textured = "#version 330\n#define TEXTURED\n"
         self._plane_program = ctx.program(
             vertex_shader=_VERTEX_SHADER.replace("#version 330\n", textured, 1),
             fragment_shader=_FRAGMENT_SHADER.replace("#version 330\n", textured, 1),
         )
         self._geometry_program = ctx.program(
-            vertex_shader=_VERTEX_SHADER, fragment_shader=_GEOMETRY_FRAGMENT_SHADER
+            vertex_shader=_GEOMETRY_VERTEX_SHADER, fragment_shader=_GEOMETRY_FRAGMENT_SHADER
         )
-        self._meshes: dict[int, tuple[CadModel, object, object, object, int]] = {}
+        self._meshes: dict[int, _GpuMesh] = {}
         self._framebuffers: dict[tuple[str, int, int], object] = {}
 
     @property
@@ -245,23 +271,32 @@ class Renderer:
         return str(self._ctx.info["GL_RENDERER"])
 
     # -- resources -------------------------------------------------------------------------
-    def _mesh(self, model: CadModel):
-        key = id(model)
-        cached = self._meshes.get(key)
-        if cached is None or cached[0] is not model:
-            vbo = self._ctx.buffer(_flat_vertices(model).tobytes())
-            content = [(vbo, "3f 3f", "in_position", "in_normal")]
-            vao = self._ctx.vertex_array(self._mesh_program, content)
-            geometry_vao = self._ctx.vertex_array(self._geometry_program, content)
-            cached = (model, vbo, vao, geometry_vao, 3 * len(model.faces))
-            self._meshes[key] = cached
+    def _mesh(self, model: CadModel) -> _GpuMesh:
+        cached = self._meshes.get(id(model))
+        if cached is None or cached.model is not model:
+            ctx = self._ctx
+            flat = ctx.buffer(_flat_vertices(model).tobytes())
+            positions = ctx.buffer(model.vertices.astype("f4").tobytes())
+            indices = ctx.buffer(model.faces.astype("i4").tobytes())
+            cached = _GpuMesh(
+                model=model,
+                buffers=(flat, positions, indices),
+                shaded=ctx.vertex_array(self._mesh_program, [(flat, "3f 3f", "in_position", "in_normal")]),
+                geometry=ctx.vertex_array(
+                    self._geometry_program, [(positions, "3f", "in_position")], index_buffer=indices
+                ),
+                vertex_count=3 * len(model.faces),
+                # Back faces of a closed mesh are never seen: culling them halves the raster work.
+                closed=bool(model.trimesh.is_watertight and model.trimesh.is_winding_consistent),
+            )
+            self._meshes[id(model)] = cached
         return cached
 
     def forget(self, model: CadModel) -> None:
         """Release the GPU buffers of ``model``."""
         cached = self._meshes.pop(id(model), None)
         if cached:
-            for resource in cached[1:4]:
+            for resource in (*cached.buffers, cached.shaded, cached.geometry):
                 resource.release()
 
     def _framebuffer(self, kind: str, width: int, height: int):
@@ -333,14 +368,17 @@ class Renderer:
 
         program = self._mesh_program
         self._set_lights(program, lights, ambient)
+        ctx.front_face = "cw"  # the y-down projection mirrors the winding
         for index, obj in enumerate(objects):
-            _, _, vao, _, count = self._mesh(obj.model)
+            mesh = self._mesh(obj.model)
+            _set_culling(ctx, mesh.closed)
             self._set_pose(program, obj.pose, projection)
             program["albedo"].value = tuple(float(c) for c in obj.material.albedo)
             program["specular"].value = float(obj.material.specular)
             program["shininess"].value = float(obj.material.shininess)
             program["instance_id"].value = float(index + 1)
-            vao.render(moderngl.TRIANGLES, vertices=count)
+            mesh.shaded.render(moderngl.TRIANGLES, vertices=mesh.vertex_count)
+        ctx.disable(moderngl.CULL_FACE)
         if plane is not None:
             self._draw_plane(plane, projection, lights, ambient)
 
@@ -445,18 +483,30 @@ class Renderer:
             ctx.enable(moderngl.DEPTH_TEST)
             ctx.disable(moderngl.CULL_FACE)
             fbo.clear(0.0, 0.0, 0.0, 0.0, depth=1.0)
+            ctx.front_face = "cw"
             for k in range(n):
                 i = start + k
-                _, _, _, geometry_vao, vertex_count = self._mesh(models[i])
+                mesh = self._mesh(models[i])
+                _set_culling(ctx, mesh.closed)
                 ctx.viewport = ((k % columns) * width, (k // columns) * height, width, height)
                 self._set_pose(program, poses[i], projection_matrix(cameras[i].K, width, height))
-                geometry_vao.render(moderngl.TRIANGLES, vertices=vertex_count)
+                mesh.geometry.render(moderngl.TRIANGLES, vertices=mesh.vertex_count)
+            ctx.disable(moderngl.CULL_FACE)
             data = np.frombuffer(fbo.read(components=4, dtype="f4"), np.float32)
             tiles = data.reshape(rows, height, columns, width, 4).transpose(0, 2, 1, 3, 4)
             tiles = tiles.reshape(rows * columns, height, width, 4)[:n]
             depth[start : start + n] = tiles[..., 3]
             normals[start : start + n] = tiles[..., :3]
         return depth, normals
+
+
+def _set_culling(ctx, enabled: bool) -> None:
+    import moderngl
+
+    if enabled:
+        ctx.enable(moderngl.CULL_FACE)
+    else:
+        ctx.disable(moderngl.CULL_FACE)
 
 
 _RENDERER: Renderer | None = None

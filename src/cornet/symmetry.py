@@ -151,9 +151,7 @@ def find_symmetries(
     for axis in _candidate_axes(test.moments):
         axis = axis / np.linalg.norm(axis)
         if all(test.passes(axis_angle_to_matrix(axis, a), coarse=True) for a in continuous_angles):
-            found.append(
-                (test.error(axis_angle_to_matrix(axis, continuous_angles[0]), True)[0], 0, axis)
-            )
+            found.append((test.error(axis_angle_to_matrix(axis, continuous_angles[0]), True)[0], 0, axis))
             continue
         for order in range(MAX_ORDER, 1, -1):
             R = axis_angle_to_matrix(axis, 2 * math.pi / order)

@@ -40,9 +40,7 @@ def model_info_to_bop(info: ModelInfo) -> dict:
         "size_z": float(info.size_xyz[2]),
     }
     if info.symmetries_discrete:
-        entry["symmetries_discrete"] = [
-            np.asarray(T).ravel().tolist() for T in info.symmetries_discrete
-        ]
+        entry["symmetries_discrete"] = [np.asarray(T).ravel().tolist() for T in info.symmetries_discrete]
     if info.symmetries_continuous:
         entry["symmetries_continuous"] = [
             {"axis": np.asarray(a).tolist(), "offset": np.asarray(o).tolist()}
@@ -166,9 +164,7 @@ class BopDataset:
         self.split_dir = self.root / split
         if not self.split_dir.is_dir():
             found = sorted(
-                p.name
-                for p in self.root.iterdir()
-                if p.is_dir() and not p.name.startswith("models")
+                p.name for p in self.root.iterdir() if p.is_dir() and not p.name.startswith("models")
             )
             raise InputError(
                 f"{self.root}: no split folder {split!r} (a BOP dataset holds split folders such "
@@ -208,9 +204,7 @@ class BopDataset:
             path = self.models_dir / name
             if path.exists():
                 return path
-        raise InputError(
-            f"{self.models_dir}: no model file for object {obj_id} (obj_{obj_id:06d}.ply)"
-        )
+        raise InputError(f"{self.models_dir}: no model file for object {obj_id} (obj_{obj_id:06d}.ply)")
 
     def model(self, obj_id: int) -> CadModel:
         if obj_id not in self._models:
@@ -219,9 +213,7 @@ class BopDataset:
 
     @functools.cached_property
     def scene_ids(self) -> list[int]:
-        return sorted(
-            int(p.name) for p in self.split_dir.iterdir() if p.is_dir() and p.name.isdigit()
-        )
+        return sorted(int(p.name) for p in self.split_dir.iterdir() if p.is_dir() and p.name.isdigit())
 
     def scene_dir(self, scene_id: int) -> Path:
         return self.split_dir / f"{scene_id:06d}"
@@ -265,13 +257,9 @@ class BopDataset:
                         obj_id=int(entry["obj_id"]),
                         pose=pose_from_bop(entry, where),
                         bbox_obj=np.array(info["bbox_obj"], float) if "bbox_obj" in info else None,
-                        bbox_visib=np.array(info["bbox_visib"], float)
-                        if "bbox_visib" in info
-                        else None,
+                        bbox_visib=np.array(info["bbox_visib"], float) if "bbox_visib" in info else None,
                         visib_fract=float(info["visib_fract"]) if "visib_fract" in info else None,
-                        px_count_visib=int(info["px_count_visib"])
-                        if "px_count_visib" in info
-                        else None,
+                        px_count_visib=int(info["px_count_visib"]) if "px_count_visib" in info else None,
                     )
                 )
             records.append(
@@ -300,10 +288,7 @@ class BopDataset:
         if not path.exists():
             return None
         data = read_json(path)
-        return [
-            (int(t["scene_id"]), int(t["im_id"]), int(t["obj_id"]), int(t["inst_count"]))
-            for t in data
-        ]
+        return [(int(t["scene_id"]), int(t["im_id"]), int(t["obj_id"]), int(t["inst_count"])) for t in data]
 
 
 def _first_existing(folder: Path, stem: str, extensions: tuple[str, ...]) -> Path | None:
@@ -365,9 +350,7 @@ def write_scene_image(
         raw = np.clip(np.round(depth_mm / depth_scale), 0, 65535).astype(np.uint16)
         write_image(scene_dir / "depth" / f"{im_id:06d}.png", raw)
     for k in range(len(masks)):
-        write_image(
-            scene_dir / "mask" / f"{im_id:06d}_{k:06d}.png", masks[k].astype(np.uint8) * 255
-        )
+        write_image(scene_dir / "mask" / f"{im_id:06d}_{k:06d}.png", masks[k].astype(np.uint8) * 255)
         write_image(
             scene_dir / "mask_visib" / f"{im_id:06d}_{k:06d}.png",
             masks_visib[k].astype(np.uint8) * 255,
