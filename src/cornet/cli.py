@@ -160,6 +160,286 @@ def _run_info(args) -> int:
     return 0
 
 
+# -- synth --------------------------------------------------------------------------------
+def _id_list(text: str) -> tuple[int, ...]:
+    try:
+        values = tuple(int(v) for v in text.split(",") if v.strip())
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected comma-separated object ids, got {text!r}") from None
+    if any(v <= 0 for v in values):
+        raise argparse.ArgumentTypeError(f"object ids are positive integers, got {text!r}")
+    return values
+
+
+def _int_range(text: str) -> tuple[int, int]:
+    parts = text.split(",")
+    try:
+        low, high = (int(parts[0]), int(parts[-1]))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected MIN,MAX, got {text!r}") from None
+    if low < 0 or high < low:
+        raise argparse.ArgumentTypeError(f"expected 0 <= MIN <= MAX, got {text!r}")
+    return low, high
+
+
+def _add_synth(sub) -> None:
+    p = sub.add_parser(
+        "synth",
+        help="render synthetic scenes with corner labels as a BOP dataset",
+        description=(
+            "Render random scenes of CAD models on textured planes under random lights, seen by a "
+            "T-LESS-like camera, and write them as a BOP dataset with corner labels "
+            "(scene_corners.json, COCO keypoint style). Parallel, resumable (run the same command "
+            "again), deterministic for a seed. Use --distractors and --no-corner-labels for test sets."
+        ),
+    )
+    p.add_argument("--out", required=True, help="dataset folder")
+    p.add_argument(
+        "--objects",
+        type=_id_list,
+        default=(6, 19, 25, 27, 28),
+        help="T-LESS ids of the labelled objects (default: 6,19,25,27,28, CorNet's training set)",
+    )
+    p.add_argument("--images", type=int, default=20000, help="number of images (default: %(default)s)")
+    p.add_argument(
+        "--distractors",
+        type=_id_list,
+        default=(),
+        help="T-LESS ids placed among them, with ground truth but no corner labels",
+    )
+    p.add_argument(
+        "--instances",
+        type=_int_range,
+        default=(3, 8),
+        help="labelled instances per image, MIN,MAX (default: 3,8)",
+    )
+    p.add_argument("--distractor-instances", type=_int_range, default=(0, 3), help="MIN,MAX (default: 0,3)")
+    p.add_argument(
+        "--primitives",
+        type=_int_range,
+        default=(0, 3),
+        help="corner-free shapes (cylinders, spheres, tori) per image, MIN,MAX (default: 0,3)",
+    )
+    p.add_argument(
+        "--occlusion",
+        choices=["none", "low", "medium", "high"],
+        default="medium",
+        help="how tightly instances are packed (default: %(default)s)",
+    )
+    p.add_argument(
+        "--spacing",
+        type=float,
+        default=DEFAULT_SPACING_MM,
+        help="control-point spacing s, mm (default: %(default)s)",
+    )
+    p.add_argument("--no-corner-labels", action="store_true", help="skip corner labels (test sets)")
+    p.add_argument("--split", default="train_synth", help="split folder name (default: %(default)s)")
+    p.add_argument(
+        "--images-per-scene", type=int, default=25, help="images per scene folder (default: %(default)s)"
+    )
+    p.add_argument("--seed", type=int, default=0, help="random seed (default: %(default)s)")
+    p.add_argument("--workers", type=int, default=2, help="processes (default: %(default)s)")
+    p.add_argument(
+        "--models", help="folder of obj_XXXXXX.ply or obj_XX.ply models (default: the bundled T-LESS models)"
+    )
+    p.add_argument(
+        "--preview",
+        metavar="PNG",
+        help="only write a contact sheet of 6 images with their labels to PNG, nothing else",
+    )
+    p.set_defaults(run=_run_synth)
+
+
+def _synth_job(args):
+    from cornet.synth.dataset import SynthJob
+    from cornet.synth.scene import SceneSettings
+
+    if args.images <= 0:
+        raise CornetError(f"--images must be positive, got {args.images}")
+    settings = SceneSettings(
+        objects=args.objects,
+        distractors=args.distractors,
+        instances=args.instances,
+        distractor_instances=args.distractor_instances,
+        primitives=args.primitives,
+        occlusion=args.occlusion,
+        spacing=args.spacing,
+        label_corners=not args.no_corner_labels,
+    )
+    return SynthJob(settings, args.images, args.seed, args.images_per_scene, args.split)
+
+
+def _run_synth(args) -> int:
+    from cornet.assets import TLESS_MODELS
+    from cornet.synth.dataset import synthesize
+
+    job = _synth_job(args)
+    models = Path(args.models) if args.models else TLESS_MODELS
+    if args.preview:
+        from cornet.io import write_image
+        from cornet.synth.dataset import SceneMaker
+        from cornet.synth.preview import contact_sheet
+
+        write_image(args.preview, contact_sheet(SceneMaker(job, models)))
+        print(f"preview -> {args.preview}")
+        return 0
+    start = time.perf_counter()
+    written = synthesize(args.out, job, models, workers=args.workers)
+    elapsed = time.perf_counter() - start
+    rate = f", {written / elapsed:.1f} images/s" if written else ""
+    print(f"{args.out}: {job.images} images ({written} made now in {elapsed:.0f} s{rate})")
+    return 0
+
+
+# -- train / detect -----------------------------------------------------------------------
+def _add_train(sub) -> None:
+    p = sub.add_parser(
+        "train",
+        help="train the corner detector on a synthetic dataset, or evaluate a checkpoint",
+        description=(
+            "Train Faster R-CNN with the control-point branch on a dataset written by `cornet synth`. "
+            "Shows progress, checkpoints RUN/last.pt every --checkpoint-every steps and on Ctrl-C, "
+            "resumes with --resume, logs RUN/train_log.csv and RUN/val_log.csv, plots RUN/curves.png. "
+            "RUN/detector.pt is the half-precision file to ship. With --eval-only, prints AP50, "
+            "recall and control-point errors of --checkpoint on the --val sets."
+        ),
+    )
+    p.add_argument("--data", help="training dataset (from cornet synth)")
+    p.add_argument("--out", help="run folder, e.g. runs/NAME")
+    p.add_argument(
+        "--val",
+        action="append",
+        default=[],
+        help="validation dataset (repeatable); e.g. unseen objects 7,8,20,26,29 from cornet synth",
+    )
+    p.add_argument("--resume", action="store_true", help="continue the run in --out from its last.pt")
+    p.add_argument("--device", default="cpu", help="cpu or cuda (default: %(default)s)")
+    p.add_argument("--steps", type=int, default=40000, help="total optimisation steps (default: %(default)s)")
+    p.add_argument("--batch-size", type=int, default=2, help="images per step (default: %(default)s)")
+    p.add_argument("--lr", type=float, default=2e-4, help="AdamW learning rate (default: %(default)s)")
+    p.add_argument(
+        "--crop", type=int, default=448, help="square training crop, pixels (default: %(default)s)"
+    )
+    p.add_argument(
+        "--seed", type=int, default=0, help="data order and augmentation seed (default: %(default)s)"
+    )
+    p.add_argument(
+        "--checkpoint-every", type=int, default=250, help="steps between checkpoints (default: %(default)s)"
+    )
+    p.add_argument(
+        "--val-every", type=int, default=2000, help="steps between validations (default: %(default)s)"
+    )
+    p.add_argument(
+        "--val-images", type=int, default=150, help="images per validation set (default: %(default)s)"
+    )
+    p.add_argument("--workers", type=int, default=1, help="data-loading processes (default: %(default)s)")
+    p.add_argument("--threads", type=int, default=2, help="torch CPU threads (default: %(default)s)")
+    p.add_argument(
+        "--backbone",
+        default="efficientnet_lite0",
+        choices=["efficientnet_lite0", "resnet50"],
+        help="efficientnet_lite0 (ImageNet weights bundled) or resnet50 (from scratch; for a GPU)",
+    )
+    p.add_argument(
+        "--eval-only", action="store_true", help="evaluate --checkpoint on the --val sets and stop"
+    )
+    p.add_argument("--checkpoint", help="checkpoint for --eval-only (default: the shipped detector)")
+    p.set_defaults(run=_run_train)
+
+
+def _run_train(args) -> int:
+    if args.eval_only:
+        from cornet.data.corner_dataset import read_corner_samples
+        from cornet.detector.checkpoint import load_model
+        from cornet.detector.infer import DEFAULT_CHECKPOINT
+        from cornet.detector.train import evaluate
+
+        if not args.val:
+            raise CornetError("--eval-only needs at least one --val dataset")
+        checkpoint = args.checkpoint or DEFAULT_CHECKPOINT
+        model, payload = load_model(checkpoint, args.device)
+        print(f"{checkpoint}: step {payload.get('step', '?')}, spacing {payload['spacing']} mm")
+        print("| set | corners | AP50 | recall | median point error (px) | p90 point error (px) |")
+        print("|---|---|---|---|---|---|")
+        for path in args.val:
+            samples, spacing = read_corner_samples(path)
+            if spacing != payload["spacing"]:
+                raise CornetError(
+                    f"{path}: spacing {spacing} mm, the checkpoint's is {payload['spacing']} mm"
+                )
+            f = evaluate(model, samples, args.device, args.val_images)
+            print(
+                f"| {Path(path).name} | {int(f['corners'])} | {f['ap50']:.3f} | {f['recall']:.3f} | "
+                f"{f['point_error_median']:.2f} | {f['point_error_p90']:.2f} |"
+            )
+        return 0
+    from cornet.detector.train import TrainSettings, train
+
+    if not args.data or not args.out:
+        raise CornetError("training needs --data and --out (or --eval-only)")
+    settings = TrainSettings(
+        data=args.data,
+        out=args.out,
+        val=tuple(args.val),
+        steps=args.steps,
+        batch_size=args.batch_size,
+        lr=args.lr,
+        crop=(args.crop, args.crop),
+        seed=args.seed,
+        device=args.device,
+        checkpoint_every=args.checkpoint_every,
+        val_every=args.val_every,
+        val_images=args.val_images,
+        workers=args.workers,
+        threads=args.threads,
+        backbone=args.backbone,
+        pretrained=args.backbone == "efficientnet_lite0",
+    )
+    if args.device.startswith("cuda"):
+        import torch
+
+        if not torch.cuda.is_available():
+            raise CornetError("--device cuda: no CUDA device is available here")
+    train(settings, resume=args.resume)
+    print(f"{args.out}: checkpoints last.pt (resume) and detector.pt (ship); curves.png")
+    return 0
+
+
+def _add_detect(sub) -> None:
+    p = sub.add_parser(
+        "detect",
+        help="detect generic corners in an image with a trained detector",
+        description="Run the corner detector on an RGB image; write the detections as JSON and an overlay.",
+    )
+    p.add_argument("image", help="RGB image (PNG, JPEG)")
+    p.add_argument("--out", default="detections.json", help="JSON output (default: %(default)s)")
+    p.add_argument("--image", dest="overlay", help="overlay PNG with boxes and control points")
+    p.add_argument("--checkpoint", help="detector checkpoint (default: the shipped one)")
+    p.add_argument("--score", type=float, default=0.3, help="minimum score (default: %(default)s)")
+    p.add_argument("--device", default="cpu", help="cpu or cuda (default: %(default)s)")
+    p.set_defaults(run=_run_detect)
+
+
+def _run_detect(args) -> int:
+    from cornet.detector.infer import Detector
+    from cornet.io import read_image, write_json
+
+    image = read_image(args.image)
+    detector = Detector(args.checkpoint, args.device, score_threshold=args.score)
+    start = time.perf_counter()
+    detections = detector.detect(image)
+    elapsed = time.perf_counter() - start
+    write_json(args.out, {"image": args.image, "spacing": detector.spacing, **detections.to_json()})
+    print(f"{args.image}: {len(detections)} corners in {elapsed:.2f} s -> {args.out}")
+    if args.overlay:
+        from cornet.draw import draw_detections
+        from cornet.io import write_image
+
+        write_image(args.overlay, draw_detections(image, detections))
+        print(f"overlay -> {args.overlay}")
+    return 0
+
+
 # -- demo ---------------------------------------------------------------------------------
 def _add_demo(sub) -> None:
     p = sub.add_parser(
@@ -205,7 +485,7 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-_SUBCOMMANDS = [_add_corners, _add_info, _add_demo]
+_SUBCOMMANDS = [_add_corners, _add_info, _add_synth, _add_train, _add_detect, _add_demo]
 
 
 def main(argv: list[str] | None = None) -> int:

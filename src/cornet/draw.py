@@ -133,3 +133,14 @@ def draw_control_points(
     if box is not None:
         cv2.rectangle(image, _point(box[:2]), _point(box[2:]), (255, 255, 255), 1)
     return image
+
+
+def draw_detections(image: np.ndarray, detections, max_count: int = 200) -> np.ndarray:
+    """A copy of ``image`` with detected corners: control points and score-tinted boxes."""
+    canvas = image.copy()
+    for i in range(min(len(detections), max_count)):
+        draw_control_points(canvas, detections.points[i])
+        x0, y0, x1, y1 = detections.boxes[i]
+        shade = int(80 + 175 * float(detections.scores[i]))
+        cv2.rectangle(canvas, _point((x0, y0)), _point((x1, y1)), (shade, shade, shade), 1)
+    return canvas

@@ -310,7 +310,7 @@ class Renderer:
                     ctx.renderbuffer((width, height), 4, dtype="f4"),
                     ctx.renderbuffer((width, height), 1, dtype="f4"),
                 ]
-            else:
+            else:  # "geometry" and "tiles": normal and camera z
                 attachments = [ctx.renderbuffer((width, height), 4, dtype="f4")]
             depth = ctx.depth_renderbuffer((width, height))
             fbo = ctx.framebuffer(color_attachments=attachments, depth_attachment=depth)
@@ -442,10 +442,37 @@ class Renderer:
             texture.release()
 
     def _silhouettes(self, objects: list[RenderObject], camera: Camera) -> np.ndarray:
-        depth = self.render_depth_normals(
-            [obj.model for obj in objects], [obj.pose for obj in objects], [camera] * len(objects)
-        )[0]
-        return depth > 0
+        """Each object's full mask, drawn alone and only inside its projected bounding box."""
+        import moderngl
+
+        width, height = camera.width, camera.height
+        masks = np.zeros((len(objects), height, width), bool)
+        ctx = self._ctx
+        fbo = self._framebuffer("geometry", width, height)
+        fbo.use()
+        ctx.viewport = (0, 0, width, height)
+        ctx.enable(moderngl.DEPTH_TEST)
+        ctx.front_face = "cw"
+        program = self._geometry_program
+        projection = projection_matrix(camera.K, width, height)
+        try:
+            for index, obj in enumerate(objects):
+                rect = _screen_rect(obj.model, obj.pose, camera)
+                if rect is None:
+                    continue
+                x, y, w, h = rect
+                ctx.scissor = rect
+                fbo.clear(0.0, 0.0, 0.0, 0.0, depth=1.0, viewport=rect)
+                mesh = self._mesh(obj.model)
+                _set_culling(ctx, mesh.closed)
+                self._set_pose(program, obj.pose, projection)
+                mesh.geometry.render(moderngl.TRIANGLES, vertices=mesh.vertex_count)
+                data = np.frombuffer(fbo.read(viewport=rect, components=4, dtype="f4"), np.float32)
+                masks[index, y : y + h, x : x + w] = data.reshape(h, w, 4)[..., 3] > 0
+        finally:
+            ctx.scissor = None
+            ctx.disable(moderngl.CULL_FACE)
+        return masks
 
     def render_depth_normals(
         self, models: list[CadModel], poses: list[Pose], cameras: list[Camera]
@@ -498,6 +525,24 @@ class Renderer:
             depth[start : start + n] = tiles[..., 3]
             normals[start : start + n] = tiles[..., :3]
         return depth, normals
+
+
+def _screen_rect(model: CadModel, pose: Pose, camera: Camera) -> tuple[int, int, int, int] | None:
+    """(x, y, w, h) of the pixels the model's bounding box can cover, None if none."""
+    corners = pose.apply(model.bbox_corners())
+    if np.all(corners[:, 2] <= NEAR_MM):
+        return None
+    if np.any(corners[:, 2] <= NEAR_MM):
+        return 0, 0, camera.width, camera.height
+    uv = corners[:, :2] / corners[:, 2:] * [camera.fx, camera.fy] + [camera.cx, camera.cy]
+    uv[:, 0] += camera.K[0, 1] * corners[:, 1] / corners[:, 2]
+    x0, y0 = np.floor(uv.min(axis=0)).astype(int) - 1
+    x1, y1 = np.ceil(uv.max(axis=0)).astype(int) + 1
+    x0, y0 = max(x0, 0), max(y0, 0)
+    x1, y1 = min(x1, camera.width), min(y1, camera.height)
+    if x1 <= x0 or y1 <= y0:
+        return None
+    return int(x0), int(y0), int(x1 - x0), int(y1 - y0)
 
 
 def _set_culling(ctx, enabled: bool) -> None:

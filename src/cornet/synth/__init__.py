@@ -1,0 +1,1 @@
+"""Synthetic scenes: random training images with corner labels, and test datasets, in BOP format."""

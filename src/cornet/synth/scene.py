@@ -1,0 +1,202 @@
+"""Random scenes: objects on a textured plane, random lights and materials, a T-LESS-like camera.
+
+A scene is a pure function of (settings, seed, scene id, image id): :func:`sample_scene`
+draws it from ``numpy.random.default_rng([seed, scene_id, im_id])``, :func:`render_scene`
+renders it, so any image can be made again, alone, on any worker.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+import trimesh
+
+from cornet.geometry import Camera, Pose, axis_angle_to_matrix, look_at, random_rotation
+from cornet.mesh import CadModel, from_trimesh
+from cornet.render import Light, Material, Renderer, Rendering, RenderObject, TexturedPlane
+from cornet.synth.textures import random_texture
+
+# T-LESS Primesense test images: 720×540, fx ≈ 1076, fy ≈ 1074.
+TLESS_WIDTH, TLESS_HEIGHT = 720, 540
+TLESS_K = np.array([[1075.65, 0.0, 360.0], [0.0, 1073.90, 270.0], [0.0, 0.0, 1.0]])
+
+# How far apart instances are spread (mm) and how much their bounding spheres may overlap.
+OCCLUSION_LEVELS = {"none": (300.0, 1.2), "low": (230.0, 0.9), "medium": (170.0, 0.7), "high": (120.0, 0.5)}
+
+
+@dataclass(frozen=True)
+class SceneSettings:
+    """What scenes look like. Stored in the dataset's synth_config.json."""
+
+    objects: tuple[int, ...] = (6, 19, 25, 27, 28)
+    distractors: tuple[int, ...] = ()  # T-LESS objects placed too, with ground truth, unlabelled corners
+    instances: tuple[int, int] = (3, 8)  # labelled instances per image (inclusive range)
+    distractor_instances: tuple[int, int] = (0, 3)
+    primitives: tuple[int, int] = (0, 3)  # corner-free shapes (cylinders, spheres, tori)
+    width: int = TLESS_WIDTH
+    height: int = TLESS_HEIGHT
+    focal_jitter: float = 0.03
+    center_jitter_px: float = 12.0
+    distance_mm: tuple[float, float] = (500.0, 1000.0)
+    elevation_deg: tuple[float, float] = (15.0, 85.0)
+    roll_deg: float = 15.0
+    occlusion: str = "medium"
+    float_probability: float = 0.3
+    grey_probability: float = 0.7
+    spacing: float = 20.0
+    label_corners: bool = True
+
+    def __post_init__(self) -> None:
+        if self.occlusion not in OCCLUSION_LEVELS:
+            raise ValueError(
+                f"occlusion must be one of {', '.join(OCCLUSION_LEVELS)}. Got {self.occlusion!r}"
+            )
+
+
+@dataclass(frozen=True)
+class PlacedObject:
+    """An instance in a sampled scene: ``obj_id`` 0 for a primitive (no ground truth)."""
+
+    obj_id: int
+    model: CadModel
+    pose: Pose  # model to camera
+    material: Material
+    labelled: bool  # its corners are labelled
+
+
+@dataclass(frozen=True)
+class SceneSpec:
+    camera: Camera
+    objects: list[PlacedObject]
+    plane: TexturedPlane
+    lights: list[Light]
+    ambient: float
+    world_to_camera: Pose = field(default_factory=Pose.identity)
+
+
+def primitive_library() -> list[CadModel]:
+    """Corner-free distractor shapes: curved surfaces and rims, no three-plane corners."""
+    shapes = [
+        trimesh.creation.cylinder(radius=25, height=70, sections=64),
+        trimesh.creation.cylinder(radius=45, height=25, sections=64),
+        trimesh.creation.icosphere(subdivisions=3, radius=35),
+        trimesh.creation.capsule(height=60, radius=18, count=[32, 32]),
+        trimesh.creation.torus(major_radius=35, minor_radius=10, major_sections=48, minor_sections=24),
+        trimesh.creation.cone(radius=30, height=60, sections=64),
+    ]
+    return [from_trimesh(mesh, f"primitive_{i}") for i, mesh in enumerate(shapes)]
+
+
+def sample_camera(rng: np.random.Generator, settings: SceneSettings) -> Camera:
+    K = TLESS_K.copy()
+    K[0, 0] *= 1 + rng.uniform(-settings.focal_jitter, settings.focal_jitter)
+    K[1, 1] = K[0, 0] * (TLESS_K[1, 1] / TLESS_K[0, 0]) * (1 + rng.uniform(-0.003, 0.003))
+    K[0, 2] = settings.width / 2 + rng.uniform(-settings.center_jitter_px, settings.center_jitter_px)
+    K[1, 2] = settings.height / 2 + rng.uniform(-settings.center_jitter_px, settings.center_jitter_px)
+    return Camera(K, settings.width, settings.height)
+
+
+def _material(rng: np.random.Generator, settings: SceneSettings) -> Material:
+    if rng.random() < settings.grey_probability:  # T-LESS's grey plastic
+        grey = rng.uniform(0.35, 0.8)
+        albedo = np.clip(grey + rng.uniform(-0.04, 0.04, 3), 0, 1)
+    else:
+        albedo = rng.uniform(0.1, 0.95, 3)
+    return Material(tuple(float(a) for a in albedo), float(rng.uniform(0.0, 0.5)), float(rng.uniform(5, 60)))
+
+
+def _rest_on_plane(model: CadModel, R: np.ndarray, xy: np.ndarray, lift: float) -> np.ndarray:
+    """Translation putting ``model`` rotated by R with its centre above ``xy``, lowest point at z = lift."""
+    lo, hi = model.bounding_box
+    rotated = (model.vertices - (lo + hi) / 2) @ R.T
+    return np.array([xy[0], xy[1], lift - rotated[:, 2].min()]) - R @ ((lo + hi) / 2)
+
+
+def sample_scene(
+    rng: np.random.Generator,
+    settings: SceneSettings,
+    models: dict[int, CadModel],
+    primitives: list[CadModel],
+) -> SceneSpec:
+    """Draw a random scene: instances on a plane (world z = 0), lights, a camera."""
+    spread, overlap = OCCLUSION_LEVELS[settings.occlusion]
+    wanted: list[tuple[int, CadModel, bool]] = []
+    for _ in range(int(rng.integers(settings.instances[0], settings.instances[1] + 1))):
+        obj_id = int(rng.choice(settings.objects))
+        wanted.append((obj_id, models[obj_id], True))
+    if settings.distractors:
+        for _ in range(
+            int(rng.integers(settings.distractor_instances[0], settings.distractor_instances[1] + 1))
+        ):
+            obj_id = int(rng.choice(settings.distractors))
+            wanted.append((obj_id, models[obj_id], False))
+    for _ in range(int(rng.integers(settings.primitives[0], settings.primitives[1] + 1))):
+        wanted.append((0, primitives[int(rng.integers(len(primitives)))], False))
+
+    placed_world: list[tuple[int, CadModel, bool, np.ndarray, np.ndarray]] = []
+    centres: list[tuple[np.ndarray, float]] = []
+    for obj_id, model, labelled in wanted:
+        radius = model.diameter / 2
+        for _attempt in range(30):
+            xy = rng.uniform(-spread, spread, 2)
+            if all(np.linalg.norm(xy - c) > overlap * (radius + r) for c, r in centres):
+                break
+        R = random_rotation(rng)
+        lift = rng.uniform(5, 80) if rng.random() < settings.float_probability else 0.0
+        t = _rest_on_plane(model, R, xy, lift)
+        centres.append((xy, radius))
+        placed_world.append((obj_id, model, labelled, R, t))
+
+    camera = sample_camera(rng, settings)
+    azimuth = rng.uniform(0, 2 * math.pi)
+    elevation = math.radians(rng.uniform(*settings.elevation_deg))
+    distance = rng.uniform(*settings.distance_mm)
+    target = np.array([*rng.uniform(-0.3 * spread, 0.3 * spread, 2), rng.uniform(0, 40)])
+    eye = target + distance * np.array(
+        [
+            math.cos(elevation) * math.cos(azimuth),
+            math.cos(elevation) * math.sin(azimuth),
+            math.sin(elevation),
+        ]
+    )
+    world_to_camera = look_at(eye, target, np.array([0.0, 0.0, 1.0]))
+    roll = axis_angle_to_matrix(
+        np.array([0.0, 0.0, 1.0]), math.radians(rng.uniform(-settings.roll_deg, settings.roll_deg))
+    )
+    world_to_camera = Pose(roll @ world_to_camera.R, roll @ world_to_camera.t)
+
+    objects = [
+        PlacedObject(obj_id, model, world_to_camera.compose(Pose(R, t)), _material(rng, settings), labelled)
+        for obj_id, model, labelled, R, t in placed_world
+    ]
+    plane = TexturedPlane(
+        texture=random_texture(rng, 256),
+        pose=world_to_camera.compose(
+            Pose(axis_angle_to_matrix([0, 0, 1.0], rng.uniform(0, 2 * math.pi)), np.zeros(3))
+        ),
+        size=(4000.0, 4000.0),
+        repeat=float(rng.uniform(1.0, 8.0)),
+        specular=float(rng.uniform(0.0, 0.3)),
+    )
+    lights = []
+    for _ in range(int(rng.integers(1, 4))):
+        position_world = np.array([*rng.uniform(-1500, 1500, 2), rng.uniform(300, 2500)])
+        tint = np.clip(1.0 + rng.uniform(-0.15, 0.15, 3), 0, None)
+        lights.append(
+            Light(
+                tuple(float(x) for x in world_to_camera.apply(position_world)),
+                tuple(float(x) for x in tint),
+                float(rng.uniform(0.3, 0.9)),
+            )
+        )
+    return SceneSpec(camera, objects, plane, lights, float(rng.uniform(0.1, 0.45)), world_to_camera)
+
+
+def render_scene(spec: SceneSpec, renderer: Renderer) -> Rendering:
+    """Render a sampled scene with full silhouettes of every instance."""
+    objects = [RenderObject(o.model, o.pose, o.material) for o in spec.objects]
+    return renderer.render(
+        objects, spec.camera, spec.lights, spec.ambient, plane=spec.plane, silhouettes=True
+    )
