@@ -103,6 +103,13 @@ class CadModel:
         points, _ = trimesh.sample.sample_surface(self.trimesh, count, seed=seed)
         return np.asarray(points, dtype=np.float64)
 
+    def simplified(self, cell: float) -> CadModel:
+        """:func:`simplify` of this model, made once per cell size."""
+        cache = self.__dict__.setdefault("_simplified", {})
+        if cell not in cache:
+            cache[cell] = simplify(self, cell)
+        return cache[cell]
+
     def face_normals(self) -> np.ndarray:
         """(F, 3) unit normals of the faces."""
         return np.asarray(self.trimesh.face_normals, dtype=np.float64)

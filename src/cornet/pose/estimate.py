@@ -1,0 +1,228 @@
+"""Poses of one object in one image from its CAD corners and the detected corners.
+
+``estimate_poses`` runs Algorithm 1 of the paper, then goes beyond it:
+
+1. PnP for every CAD corner × detection × {I, Σ1, Σ2} (``ransac.all_hypotheses``);
+2. inliers of every pose: detections that a CAD corner facing the camera reprojects onto
+   within ``inlier_tolerance`` × the detection's size (each detection counts once);
+3. the ``max_clustered`` poses with most inliers (at least ``min_inliers``; 1: a single
+   visible corner is enough) are clustered (near-identical poses are one); the best
+   ``max_refined`` clusters are refined by Levenberg-Marquardt on all their inlier
+   correspondences, and their inliers counted again;
+4. poses behind the camera or projecting outside the image are dropped;
+5. the best ``max_scored`` by inliers are rendered and scored against the image gradients;
+6. they are ranked by score × sqrt(inliers / most inliers), and non-maximum suppression
+   between poses whose renderings overlap (IoU > ``nms_iou``) keeps several instances of
+   the object, each once.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from cornet.corners import Corners
+from cornet.errors import CornetError
+from cornet.geometry import Camera, Pose
+from cornet.mesh import CadModel
+from cornet.pose.ransac import Hypotheses, all_hypotheses, cluster_poses, match_detections, refine
+from cornet.pose.score import masks_in_image, score_poses
+
+
+@dataclass(frozen=True)
+class PoseSettings:
+    spacing: float = 20.0
+    inlier_tolerance: float = 0.25
+    min_inliers: int = 1
+    cluster_angle_deg: float = 10.0
+    cluster_distance: float = 0.05  # × diameter
+    max_clustered: int = 3000
+    max_refined: int = 96
+    max_scored: int = 48
+    max_scored_single: int = 160
+    nms_iou: float = 0.5
+    max_results: int = 10
+    score_crop: tuple[int, int] = (160, 120)
+    score_mesh_cell: float = 0.015  # × diameter: simplification of the rendered model
+    orientation_score: bool = True
+
+
+@dataclass(frozen=True)
+class PoseHypothesis:
+    """An estimated pose with its evidence.
+
+    Attributes:
+        pose: model to camera.
+        score: gradient agreement in [0, 1] (see ``cornet.pose.score``).
+        inliers: number of detections explained by the pose.
+        inlier_detections: their indices; corners: the matched CAD corner of each.
+    """
+
+    pose: Pose
+    score: float
+    inliers: int
+    inlier_detections: np.ndarray
+    corners: np.ndarray
+
+
+@dataclass
+class StageTimes:
+    pnp: float = 0.0
+    inliers: float = 0.0
+    refinement: float = 0.0
+    scoring: float = 0.0
+    counts: dict = field(default_factory=dict)
+
+    @property
+    def total(self) -> float:
+        return self.pnp + self.inliers + self.refinement + self.scoring
+
+
+def _check_detections(points: np.ndarray) -> np.ndarray:
+    points = np.asarray(points, dtype=np.float64)
+    if points.ndim != 3 or points.shape[1:] != (7, 2):
+        raise CornetError(f"detected control points must have shape (N, 7, 2). Got {points.shape}")
+    bad = np.flatnonzero(~np.all(np.isfinite(points), axis=(1, 2)))
+    if len(bad):
+        raise CornetError(f"detections {bad.tolist()} have non-finite (NaN or infinite) control points")
+    return points
+
+
+def estimate_poses(
+    model: CadModel,
+    corners: Corners,
+    detected_points: np.ndarray,
+    image: np.ndarray,
+    camera: Camera,
+    settings: PoseSettings = PoseSettings(),
+    times: StageTimes | None = None,
+) -> list[PoseHypothesis]:
+    """Poses of ``model`` in ``image``, best first.
+
+    Args:
+        model: the CAD model (mm).
+        corners: its 3D corners (``cornet.corners.extract_corners``).
+        detected_points: (D, 7, 2) control points of the detected corners (pixels).
+        image: (H, W, 3) RGB uint8, matching ``camera``.
+        camera: intrinsics and size of ``image``.
+        settings: thresholds; ``spacing`` must be the detector's.
+        times: filled with the seconds spent in each stage, if given.
+    """
+    if len(corners) == 0:
+        raise CornetError(
+            f"{model.name}: the model has no corners; CorNet estimates poses from 3D corners "
+            f"(vertices where three faces meet), so it cannot handle this object"
+        )
+    camera.check_image(image)
+    detected = _check_detections(detected_points)
+    times = times if times is not None else StageTimes()
+    if len(detected) == 0:
+        return []
+
+    start = time.perf_counter()
+    model_points = corners.control_points(settings.spacing)
+    hypotheses = all_hypotheses(corners.apex, corners.axes, settings.spacing, detected, camera)
+    times.pnp += time.perf_counter() - start
+    times.counts["hypotheses"] = len(hypotheses)
+
+    start = time.perf_counter()
+    matches = match_detections(
+        hypotheses, model_points, corners.outward, detected, camera, settings.inlier_tolerance
+    )
+    inliers = matches.inliers(settings.inlier_tolerance)
+    counts = inliers.sum(axis=1)
+    # Ties in inliers are broken by the mean error, so the most precise pose leads a cluster.
+    mean_error = np.where(inliers, matches.error, 0).sum(axis=1) / np.maximum(counts, 1)
+    priority = counts - 0.5 * mean_error
+    keep = np.flatnonzero(counts >= settings.min_inliers)
+    keep = keep[np.argsort(-priority[keep], kind="stable")][: settings.max_clustered]
+    times.inliers += time.perf_counter() - start
+    if len(keep) == 0:
+        return []
+
+    start = time.perf_counter()
+    diameter = model.diameter
+    clusters = cluster_poses(
+        hypotheses.R[keep],
+        hypotheses.t[keep],
+        priority[keep],
+        np.radians(settings.cluster_angle_deg),
+        settings.cluster_distance * diameter,
+        settings.max_refined,
+    )
+    representatives = keep[clusters]
+    rotations, translations = [], []
+    for h in representatives:
+        R, t = hypotheses.R[h], hypotheses.t[h]
+        members = np.flatnonzero(inliers[h])
+        corner_ids, sigmas = matches.corner[h, members], matches.sigma[h, members]
+        for _ in range(2):
+            R, t = refine(R, t, model_points, detected, members, corner_ids, sigmas, camera)
+        rotations.append(R)
+        translations.append(t)
+    refined = hypotheses.take(representatives)
+    refined = Hypotheses(
+        np.array(rotations), np.array(translations), refined.corner, refined.detection, refined.sigma
+    )
+    refined_matches = match_detections(
+        refined, model_points, corners.outward, detected, camera, settings.inlier_tolerance
+    )
+    refined_inliers = refined_matches.inliers(settings.inlier_tolerance)
+    refined_counts = refined_inliers.sum(axis=1)
+    # Drop poses behind the camera or whose model centre projects outside the image.
+    lo, hi = model.bounding_box
+    centres = refined.R @ ((lo + hi) / 2) + refined.t
+    depth = np.maximum(centres[:, 2], 1e-6)
+    u = centres[:, 0] / depth * camera.fx + camera.cx
+    v = centres[:, 1] / depth * camera.fy + camera.cy
+    valid = (centres[:, 2] > diameter) & (u >= 0) & (u < camera.width) & (v >= 0) & (v < camera.height)
+    valid &= refined_counts >= settings.min_inliers
+    candidates = np.flatnonzero(valid)
+    candidates = candidates[np.argsort(-refined_counts[candidates], kind="stable")]
+    # With one inlier at most, nothing but the image can tell the poses apart: score more.
+    budget = settings.max_scored if refined_counts.max(initial=0) > 1 else settings.max_scored_single
+    candidates = candidates[:budget]
+    times.refinement += time.perf_counter() - start
+    times.counts["clusters"] = len(representatives)
+    times.counts["scored"] = len(candidates)
+    if len(candidates) == 0:
+        return []
+
+    start = time.perf_counter()
+    poses = [Pose(refined.R[k], refined.t[k]) for k in candidates]
+    scoring_model = model.simplified(settings.score_mesh_cell * diameter)
+    scores, masks, windows = score_poses(
+        scoring_model, poses, image, camera, settings.score_crop, settings.orientation_score
+    )
+    full_masks = masks_in_image(masks, windows, camera)
+    # Rank by the image score, discounted for poses that explain fewer corners than the best:
+    # between an object's pose and a near-symmetric one, the image barely differs.
+    support = np.sqrt(refined_counts[candidates] / max(1, refined_counts[candidates].max()))
+    ranking = scores * support
+    order = np.argsort(-ranking, kind="stable")
+    chosen: list[int] = []
+    for k in order:
+        if len(chosen) >= settings.max_results:
+            break
+        overlaps = [_iou(full_masks[k], full_masks[c]) for c in chosen]
+        if all(o <= settings.nms_iou for o in overlaps):
+            chosen.append(int(k))
+    times.scoring += time.perf_counter() - start
+
+    results = []
+    for k in chosen:
+        h = candidates[k]
+        members = np.flatnonzero(refined_inliers[h])
+        results.append(
+            PoseHypothesis(
+                poses[k], float(scores[k]), len(members), members, refined_matches.corner[h, members]
+            )
+        )
+    return results
+
+
+def _iou(a: np.ndarray, b: np.ndarray) -> float:
+    union = np.logical_or(a, b).sum()
+    return float(np.logical_and(a, b).sum() / union) if union else 0.0

@@ -1,0 +1,258 @@
+"""The RANSAC-like search of CorNet (Algorithm 1): every CAD corner × every detection ×
+{I, Σ1, Σ2} gives a pose by PnP on 7 correspondences; a pose's inliers are the detections
+that some CAD corner, under some relabelling, reprojects onto; poses with enough inliers
+are refined on all their inlier correspondences.
+
+Everything after the PnP calls is vectorised over hypotheses.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from cornet.corners import PERMUTATIONS
+from cornet.geometry import Camera
+
+_TABLE = np.stack(PERMUTATIONS)  # (3, 7)
+_CHUNK = 1024  # hypotheses matched at once: bounds memory to about CHUNK × C × D numbers
+
+
+@dataclass(frozen=True)
+class Hypotheses:
+    """Poses (H,) with what produced them.
+
+    Attributes:
+        R: (H, 3, 3); t: (H, 3) mm, model to camera.
+        corner: (H,) CAD corner index; detection: (H,) detection index; sigma: (H,) 0, 1, 2.
+    """
+
+    R: np.ndarray
+    t: np.ndarray
+    corner: np.ndarray
+    detection: np.ndarray
+    sigma: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.t)
+
+    def take(self, index: np.ndarray) -> Hypotheses:
+        return Hypotheses(
+            self.R[index], self.t[index], self.corner[index], self.detection[index], self.sigma[index]
+        )
+
+
+def canonical_control_points(spacing: float) -> np.ndarray:
+    """(7, 3) control points of a corner in its own frame: 0, +s e_k, −s e_k."""
+    eye = spacing * np.eye(3)
+    return np.concatenate([np.zeros((1, 3)), eye, -eye])
+
+
+def solve_pnp(
+    object_points: np.ndarray, image_points: np.ndarray, camera: Camera
+) -> tuple[np.ndarray, np.ndarray] | None:
+    """SQPnP; (R (3, 3), t (3,)) or None when it fails."""
+    ok, rvec, tvec = cv2.solvePnP(
+        np.ascontiguousarray(object_points, dtype=np.float64),
+        np.ascontiguousarray(image_points, dtype=np.float64),
+        camera.K,
+        None,
+        flags=cv2.SOLVEPNP_SQPNP,
+    )
+    if not ok or not np.all(np.isfinite(tvec)):
+        return None
+    return cv2.Rodrigues(rvec)[0], tvec.ravel()
+
+
+def all_hypotheses(
+    apex: np.ndarray, axes: np.ndarray, spacing: float, detected: np.ndarray, camera: Camera
+) -> Hypotheses:
+    """The pose of every (CAD corner, detection, permutation).
+
+    All corners share one shape in their own frames (control points 0 and ±s along three
+    orthonormal axes), so PnP runs once per (detection, permutation) for the corner's pose
+    (R_c, t_c) in the camera; the object's pose for CAD corner i, with apex p and axes A
+    (rows), is R = R_c A, t = t_c − R p: the answer PnP on corner i's own 7 points gives,
+    for a C-th of the cost.
+
+    Args:
+        apex: (C, 3) and axes: (C, 3, 3) of the CAD corners (model frame).
+        spacing: control-point spacing s (mm).
+        detected: (D, 7, 2) detected control points (pixels).
+    """
+    canonical = canonical_control_points(spacing)
+    rotations, translations, corners, detections, sigmas = [], [], [], [], []
+    count = len(apex)
+    for j in range(len(detected)):
+        for s, permutation in enumerate(PERMUTATIONS):
+            solved = solve_pnp(canonical, detected[j][permutation], camera)
+            if solved is None or solved[1][2] <= 0:
+                continue
+            R_c, t_c = solved
+            R = R_c @ axes  # (C, 3, 3)
+            rotations.append(R)
+            translations.append(t_c - np.einsum("cij,cj->ci", R, apex))
+            corners.append(np.arange(count))
+            detections.append(np.full(count, j))
+            sigmas.append(np.full(count, s))
+    if not rotations:
+        return Hypotheses(
+            np.zeros((0, 3, 3)), np.zeros((0, 3)), np.zeros(0, int), np.zeros(0, int), np.zeros(0, int)
+        )
+    return Hypotheses(
+        np.concatenate(rotations),
+        np.concatenate(translations),
+        np.concatenate(corners),
+        np.concatenate(detections),
+        np.concatenate(sigmas),
+    )
+
+
+@dataclass(frozen=True)
+class Matches:
+    """For each hypothesis (H) and detection (D): the best (corner, sigma) and its error."""
+
+    error: np.ndarray  # (H, D) mean 7-point reprojection error relative to the detection's size
+    corner: np.ndarray  # (H, D)
+    sigma: np.ndarray  # (H, D)
+
+    def inliers(self, tolerance: float) -> np.ndarray:
+        """(H, D) bool: detection explained by the pose."""
+        return self.error < tolerance
+
+
+def match_detections(
+    hypotheses: Hypotheses,
+    model_points: np.ndarray,
+    facing: np.ndarray | None,
+    detected: np.ndarray,
+    camera: Camera,
+    tolerance: float,
+) -> Matches:
+    """Reproject every CAD corner under every hypothesis and match it to the detections.
+
+    The error of a (corner, detection) pair is the mean distance of the 7 points divided by
+    the detection's size (the mean distance of M1..M6 to M0), minimised over {I, Σ1, Σ2}.
+    Pairs whose apexes are further apart than 2 × tolerance × size are not compared.
+
+    Args:
+        model_points: (C, 7, 3) CAD control points.
+        facing: (C, 3) outward directions of the corners (model frame), or None; a corner
+            facing away from the camera under a pose cannot match.
+        detected: (D, 7, 2).
+    """
+    H, D = len(hypotheses), len(detected)
+    error = np.full((H, D), np.inf)
+    best_corner = np.zeros((H, D), int)
+    best_sigma = np.zeros((H, D), int)
+    if H == 0 or D == 0:
+        return Matches(error, best_corner, best_sigma)
+    size = np.maximum(np.linalg.norm(detected[:, 1:] - detected[:, :1], axis=2).mean(axis=1), 1.0)
+    for start in range(0, H, _CHUNK):
+        rows = slice(start, min(H, start + _CHUNK))
+        _match_chunk(
+            hypotheses.R[rows], hypotheses.t[rows], model_points, facing, detected, size, camera, tolerance,
+            error[rows], best_corner[rows], best_sigma[rows],
+        )  # fmt: skip
+    return Matches(error, best_corner, best_sigma)
+
+
+def _match_chunk(
+    R, t, model_points, facing, detected, size, camera, tolerance, error, best_corner, best_sigma
+) -> None:
+    """:func:`match_detections` for a slice of hypotheses, written into slices of its outputs."""
+    K = camera.K
+    # Apexes first (float32, squared distances): most (hypothesis, corner) pairs are far
+    # from every detection and never reach the 7-point comparison.
+    apex_cam = (np.einsum("hij,cj->hci", R, model_points[:, 0]) + t[:, None, :]).astype(np.float32)
+    z = np.maximum(apex_cam[..., 2], 1e-6)
+    u = (K[0, 0] * apex_cam[..., 0] + K[0, 1] * apex_cam[..., 1]) / z + K[0, 2]
+    v = K[1, 1] * apex_cam[..., 1] / z + K[1, 2]
+    usable = apex_cam[..., 2] > 1.0
+    if facing is not None:
+        outward = np.einsum("hij,cj->hci", R, facing).astype(np.float32)
+        usable &= np.einsum("hci,hci->hc", outward, -apex_cam) > 0
+    du = u[:, :, None] - detected[None, None, :, 0, 0].astype(np.float32)
+    dv = v[:, :, None] - detected[None, None, :, 0, 1].astype(np.float32)
+    radius = (2 * tolerance * size).astype(np.float32)
+    h, c, d = np.nonzero((du * du + dv * dv < radius * radius) & usable[:, :, None])
+    if len(h) == 0:
+        return
+    points = np.einsum("pij,pkj->pki", R[h], model_points[c]) + t[h][:, None, :]  # (P, 7, 3)
+    pz = np.maximum(points[..., 2], 1e-6)
+    projected = np.stack(
+        [
+            (K[0, 0] * points[..., 0] + K[0, 1] * points[..., 1]) / pz + K[0, 2],
+            K[1, 1] * points[..., 1] / pz + K[1, 2],
+        ],
+        axis=-1,
+    )
+    valid = np.all(points[..., 2] > 1.0, axis=1)
+    candidates = detected[d][:, _TABLE]  # (P, 3, 7, 2): each detection under each relabelling
+    distances = np.linalg.norm(candidates - projected[:, None], axis=3).mean(axis=2)  # (P, 3)
+    sigma = np.argmin(distances, axis=1)
+    relative = np.where(valid, distances[np.arange(len(h)), sigma] / size[d], np.inf)
+    # The best pair per (hypothesis, detection): sort by error, the first occurrence wins.
+    order = np.lexsort((relative, d, h))
+    h, c, d, sigma, relative = h[order], c[order], d[order], sigma[order], relative[order]
+    first = np.ones(len(h), bool)
+    first[1:] = (h[1:] != h[:-1]) | (d[1:] != d[:-1])
+    error[h[first], d[first]] = relative[first]
+    best_corner[h[first], d[first]] = c[first]
+    best_sigma[h[first], d[first]] = sigma[first]
+
+
+def refine(
+    R: np.ndarray,
+    t: np.ndarray,
+    model_points: np.ndarray,
+    detected: np.ndarray,
+    inlier_detections: np.ndarray,
+    corners: np.ndarray,
+    sigmas: np.ndarray,
+    camera: Camera,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Levenberg-Marquardt on the 7 correspondences of every inlier, starting from (R, t)."""
+    object_points = np.concatenate([model_points[c] for c in corners])
+    image_points = np.concatenate(
+        [detected[j][PERMUTATIONS[s]] for j, s in zip(inlier_detections, sigmas, strict=True)]
+    )
+    rvec, tvec = cv2.solvePnPRefineLM(
+        np.ascontiguousarray(object_points),
+        np.ascontiguousarray(image_points, dtype=np.float64),
+        camera.K,
+        None,
+        cv2.Rodrigues(R)[0],
+        t.reshape(3, 1).copy(),
+    )
+    return cv2.Rodrigues(rvec)[0], tvec.ravel()
+
+
+def cluster_poses(
+    R: np.ndarray,
+    t: np.ndarray,
+    priority: np.ndarray,
+    angle: float,
+    distance: float,
+    limit: int | None = None,
+) -> np.ndarray:
+    """Greedy clustering: representatives' indices by decreasing ``priority``; a pose within
+    ``angle`` radians and ``distance`` mm of a representative joins it. Stops after
+    ``limit`` representatives."""
+    order = np.argsort(-priority, kind="stable")
+    chosen = np.zeros(len(order), int)
+    count = 0
+    cos_limit = np.cos(angle)
+    for k in order:
+        if count:
+            reps = chosen[:count]
+            cos = (np.einsum("nij,ij->n", R[reps], R[k]) - 1) / 2  # trace(Ra^T Rb) = sum(Ra * Rb)
+            if np.any((cos > cos_limit) & (np.linalg.norm(t[reps] - t[k], axis=1) < distance)):
+                continue
+        chosen[count] = k
+        count += 1
+        if limit is not None and count >= limit:
+            break
+    return chosen[:count]

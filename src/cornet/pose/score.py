@@ -1,0 +1,154 @@
+"""Scoring a pose: how well the gradients of the CAD model rendered at the pose match the
+image's gradients.
+
+For a pose, the model is rendered (depth and normals) in a crop of at most ``crop`` pixels
+around its projection, at a scale k ≤ 1; the image is cut and resized to the same window.
+With g_I the image gradient (the strongest of the three colour channels' Sobel gradients at
+each pixel) and g_R the rendering's (the strongest over the three normal channels and the
+silhouette), both smoothed by a Gaussian of σ = 1 pixel, over the pixels E where the
+rendering has edges (|g_R| above a tenth of its maximum):
+
+    magnitude:    s = Σ_E |g_I| |g_R| / sqrt(Σ_E |g_I|² · Σ_E |g_R|²)
+    orientation:  s = Σ_E |g_I · g_R| / sqrt(Σ_E |g_I|² · Σ_E |g_R|²)   (the default)
+
+Both are cross-correlations in [0, 1]; the orientation variant counts an image edge only
+as far as it runs along the model's edge (|cos| of the angle between the gradients), which
+ranks poses better on cluttered backgrounds (see bench/pose.py and the tests). The absolute
+value makes it blind to contrast polarity, unknown for a new object's appearance.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from cornet.geometry import Camera, Pose
+from cornet.mesh import CadModel
+from cornet.render import get_renderer
+
+
+@dataclass(frozen=True)
+class ScoreWindows:
+    """Where each pose was scored: crop cameras and their place in the full image."""
+
+    cameras: list[Camera]
+    scale: np.ndarray  # (N,)
+    origin: np.ndarray  # (N, 2) full-image pixel of the crop's top-left corner
+
+
+def _strongest_gradient(channels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(gx, gy) of the channel with the largest gradient at each pixel; channels (H, W, C)."""
+    gx = cv2.Sobel(channels, cv2.CV_32F, 1, 0, ksize=3)
+    gy = cv2.Sobel(channels, cv2.CV_32F, 0, 1, ksize=3)
+    if gx.ndim == 2:
+        return gx, gy
+    strongest = np.argmax(gx * gx + gy * gy, axis=2)[..., None]
+    return np.take_along_axis(gx, strongest, 2)[..., 0], np.take_along_axis(gy, strongest, 2)[..., 0]
+
+
+def score_windows(model: CadModel, poses: list[Pose], camera: Camera, crop: tuple[int, int]) -> ScoreWindows:
+    """A crop camera per pose, centred on the projection of the model's bounding box."""
+    width, height = crop
+    cameras, scales, origins = [], [], []
+    corners = model.bbox_corners()
+    for pose in poses:
+        points = pose.apply(corners)
+        uv = points[:, :2] / np.maximum(points[:, 2:], 1e-6) * [camera.fx, camera.fy] + [camera.cx, camera.cy]
+        lo, hi = uv.min(axis=0), uv.max(axis=0)
+        extent = np.maximum(hi - lo, 1.0) * 1.15
+        k = float(min(1.0, width / extent[0], height / extent[1]))
+        center = (lo + hi) / 2
+        origin = center - np.array([width, height]) / (2 * k)
+        scaled = camera.scale(k) if k < 1.0 else camera
+        cameras.append(scaled.crop(origin[0] * k, origin[1] * k, width, height))
+        scales.append(k)
+        origins.append(origin)
+    return ScoreWindows(cameras, np.array(scales), np.array(origins))
+
+
+def image_window(image: np.ndarray, origin: np.ndarray, scale: float, crop: tuple[int, int]) -> np.ndarray:
+    """The part of ``image`` a score window sees, resampled to ``crop`` (w, h)."""
+    M = np.array([[scale, 0, -origin[0] * scale], [0, scale, -origin[1] * scale]], np.float32)
+    flags = cv2.INTER_AREA if scale < 1 else cv2.INTER_LINEAR
+    return cv2.warpAffine(image, M, crop, flags=flags, borderMode=cv2.BORDER_REPLICATE)
+
+
+def gradient_score(
+    image_gx: np.ndarray,
+    image_gy: np.ndarray,
+    depth: np.ndarray,
+    normals: np.ndarray,
+    orientation: bool = True,
+) -> float:
+    """The score of one rendering against one image window (all (h, w) arrays)."""
+    silhouette = (depth > 0).astype(np.float32)
+    if silhouette.sum() < 4:
+        return 0.0
+    channels = np.concatenate([normals, 2.0 * silhouette[..., None]], axis=2).astype(np.float32)
+    rx, ry = _strongest_gradient(channels)
+    rx, ry = cv2.GaussianBlur(rx, (0, 0), 1.0), cv2.GaussianBlur(ry, (0, 0), 1.0)
+    rendered = np.hypot(rx, ry)
+    edges = rendered > 0.1 * rendered.max()
+    if not edges.any():
+        return 0.0
+    ix, iy = image_gx[edges], image_gy[edges]
+    rx, ry = rx[edges], ry[edges]
+    if orientation:
+        numerator = np.abs(ix * rx + iy * ry).sum()
+    else:
+        numerator = (np.hypot(ix, iy) * np.hypot(rx, ry)).sum()
+    denominator = np.sqrt((ix * ix + iy * iy).sum() * (rx * rx + ry * ry).sum())
+    return float(numerator / denominator) if denominator > 0 else 0.0
+
+
+def score_poses(
+    model: CadModel,
+    poses: list[Pose],
+    image: np.ndarray,
+    camera: Camera,
+    crop: tuple[int, int] = (160, 120),
+    orientation: bool = True,
+) -> tuple[np.ndarray, np.ndarray, ScoreWindows]:
+    """Score poses of ``model`` in ``image`` (RGB (H, W, 3)).
+
+    Returns:
+        scores (N,), crop masks (N, h, w) of the renderings, and the windows.
+    """
+    if not poses:
+        return (
+            np.zeros(0),
+            np.zeros((0, crop[1], crop[0]), bool),
+            ScoreWindows([], np.zeros(0), np.zeros((0, 2))),
+        )
+    windows = score_windows(model, poses, camera, crop)
+    depth, normals = get_renderer().render_depth_normals([model] * len(poses), poses, windows.cameras)
+    image_float = image.astype(np.float32) / 255.0
+    scores = np.zeros(len(poses))
+    for k in range(len(poses)):
+        window = image_window(image_float, windows.origin[k], windows.scale[k], crop)
+        gx, gy = _strongest_gradient(window)
+        gx, gy = cv2.GaussianBlur(gx, (0, 0), 1.0), cv2.GaussianBlur(gy, (0, 0), 1.0)
+        scores[k] = gradient_score(gx, gy, depth[k], normals[k], orientation)
+    return scores, depth > 0, windows
+
+
+def masks_in_image(
+    masks: np.ndarray, windows: ScoreWindows, camera: Camera, factor: float = 0.25
+) -> np.ndarray:
+    """Crop masks (N, h, w) placed in the full image at ``factor`` resolution: (N, H', W')."""
+    width, height = round(camera.width * factor), round(camera.height * factor)
+    out = np.zeros((len(masks), height, width), bool)
+    for k, mask in enumerate(masks):
+        k_scale = windows.scale[k]
+        # crop pixel (x, y) is full-image pixel origin + (x, y) / k; then times factor
+        M = np.array(
+            [
+                [factor / k_scale, 0, windows.origin[k][0] * factor],
+                [0, factor / k_scale, windows.origin[k][1] * factor],
+            ],
+            np.float32,
+        )
+        out[k] = cv2.warpAffine(mask.astype(np.uint8), M, (width, height), flags=cv2.INTER_NEAREST) > 0
+    return out

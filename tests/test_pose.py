@@ -1,0 +1,153 @@
+"""Pose estimation from corners: the search, refinement, scoring and its bad inputs."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from conftest import cylinder
+
+from cornet.corners import PERMUTATIONS, extract_corners
+from cornet.errors import CornetError
+from cornet.eval.metrics import add_symmetric
+from cornet.geometry import Camera, GeometryError, Pose, axis_angle_to_matrix, project, random_rotation
+from cornet.pose import PoseSettings, estimate_poses
+from cornet.pose.score import score_poses
+from cornet.render import RenderObject, TexturedPlane, get_renderer
+from cornet.symmetry import find_symmetries
+from cornet.synth.textures import random_texture
+
+K = np.array([[1075.65, 0.0, 360.0], [0.0, 1073.9, 270.0], [0.0, 0.0, 1.0]])
+CAMERA = Camera(K, 720, 540)
+SPACING = 20.0
+
+
+_SYMMETRIES: dict[int, list] = {}
+
+
+def _add(model, a: Pose, b: Pose) -> float:
+    """ADD of the estimate a against the truth b, up to the model's symmetries (a pose of a
+    symmetric object is only defined up to them: T-LESS 7, 8, 20, 29 have half turns)."""
+    if id(model) not in _SYMMETRIES:
+        _SYMMETRIES[id(model)] = find_symmetries(model).discrete
+    points = model.sample_points(1000, seed=0)
+    return add_symmetric(a.R, a.t, b.R, b.t, points, _SYMMETRIES[id(model)])
+
+
+def _scene(model, pose: Pose, rng, textured: bool = True):
+    plane = None
+    if textured:
+        plane = TexturedPlane(
+            random_texture(rng, 256),
+            Pose(np.eye(3), [0.0, 0.0, pose.t[2] + 300]),
+            size=(3000, 3000),
+            repeat=4,
+        )
+    return get_renderer().render([RenderObject(model, pose)], CAMERA, plane=plane)
+
+
+def _visible_detections(model, corners, pose: Pose, rng, noise: float, count: int) -> np.ndarray:
+    """Projected control points of corners facing the camera, noisy, in a random ordering each."""
+    points = corners.control_points(SPACING)
+    apex_cam = pose.apply(corners.apex)
+    facing = np.sum((corners.outward @ pose.R.T) * -apex_cam, axis=1) > 0.2 * np.linalg.norm(apex_cam, axis=1)
+    chosen = rng.permutation(np.flatnonzero(facing))[:count]
+    detected = project(points[chosen], pose, CAMERA) + rng.normal(0, noise, (len(chosen), 7, 2))
+    return np.stack([d[PERMUTATIONS[rng.integers(3)]] for d in detected])
+
+
+def _outliers(rng, count: int) -> np.ndarray:
+    apex = rng.uniform([40, 40], [680, 500], (count, 1, 2))
+    return apex + rng.normal(0, 25, (count, 7, 2))
+
+
+def _random_pose(rng) -> Pose:
+    return Pose(
+        random_rotation(rng), np.array([rng.uniform(-60, 60), rng.uniform(-40, 40), rng.uniform(650, 850)])
+    )
+
+
+@pytest.mark.parametrize("obj_id", [7, 8, 20, 26, 29])
+def test_recovers_the_pose_from_noisy_shuffled_detections_half_of_them_outliers(tless_models, obj_id):
+    model = tless_models[obj_id]
+    corners = extract_corners(model)
+    rng = np.random.default_rng(obj_id)
+    for _ in range(2):
+        pose = _random_pose(rng)
+        image = _scene(model, pose, rng).rgb
+        true = _visible_detections(model, corners, pose, rng, noise=0.5, count=15)
+        assert len(true) >= 3
+        detected = rng.permutation(np.concatenate([true, _outliers(rng, len(true))]))
+        results = estimate_poses(model, corners, detected, image, CAMERA, PoseSettings(spacing=SPACING))
+        assert results, "no pose found"
+        assert _add(model, results[0].pose, pose) < 0.02 * model.diameter
+        assert results[0].inliers >= len(true) - 1
+
+
+def test_a_single_visible_corner_still_gives_a_pose_near_the_truth(tless_models):
+    model = tless_models[26]
+    corners = extract_corners(model)
+    rng = np.random.default_rng(5)
+    pose = Pose(axis_angle_to_matrix(np.array([1.0, -0.6, 0.3]), 2.2), np.array([10.0, -5.0, 700.0]))
+    image = _scene(model, pose, rng).rgb
+    detected = _visible_detections(model, corners, pose, rng, noise=0.3, count=1)
+    results = estimate_poses(model, corners, detected, image, CAMERA, PoseSettings(spacing=SPACING))
+    assert results and results[0].inliers == 1
+    assert _add(model, results[0].pose, pose) < 0.1 * model.diameter
+
+
+def test_score_ranks_the_true_pose_above_perturbed_ones(tless_models):
+    model = tless_models[8]
+    rng = np.random.default_rng(2)
+    pose = _random_pose(rng)
+    image = _scene(model, pose, rng).rgb
+    perturbed = []
+    for _ in range(12):
+        R = axis_angle_to_matrix(rng.normal(size=3), np.radians(rng.uniform(4, 12))) @ pose.R
+        perturbed.append(Pose(R, pose.t + rng.normal(0, 8, 3)))
+    scores, _, _ = score_poses(model, [pose, *perturbed], image, CAMERA)
+    assert scores[0] > scores[1:].max()
+
+
+def test_two_instances_give_two_poses(tless_models):
+    model = tless_models[29]
+    corners = extract_corners(model)
+    rng = np.random.default_rng(9)
+    left = Pose(axis_angle_to_matrix([1.0, 0.4, 0.2], 2.0), np.array([-120.0, 0.0, 800.0]))
+    right = Pose(axis_angle_to_matrix([-0.3, 1.0, 0.5], 1.3), np.array([130.0, 20.0, 800.0]))
+    image = get_renderer().render([RenderObject(model, left), RenderObject(model, right)], CAMERA).rgb
+    detected = np.concatenate(
+        [_visible_detections(model, corners, p, rng, 0.5, 10) for p in (left, right)] + [_outliers(rng, 8)]
+    )
+    results = estimate_poses(model, corners, detected, image, CAMERA, PoseSettings(spacing=SPACING))
+    found = [min(_add(model, r.pose, truth) for r in results[:2]) for truth in (left, right)]
+    assert max(found) < 0.02 * model.diameter
+
+
+def test_same_input_same_output(tless_models):
+    model = tless_models[20]
+    corners = extract_corners(model)
+    rng = np.random.default_rng(4)
+    pose = _random_pose(rng)
+    image = _scene(model, pose, rng).rgb
+    detected = np.concatenate([_visible_detections(model, corners, pose, rng, 0.5, 8), _outliers(rng, 8)])
+    first = estimate_poses(model, corners, detected, image, CAMERA)
+    second = estimate_poses(model, corners, detected, image, CAMERA)
+    assert len(first) == len(second)
+    for a, b in zip(first, second, strict=True):
+        assert np.array_equal(a.pose.matrix(), b.pose.matrix()) and a.score == b.score
+
+
+def test_bad_inputs(tless_models):
+    model = tless_models[20]
+    corners = extract_corners(model)
+    image = np.zeros((540, 720, 3), np.uint8)
+    round_part = cylinder()
+    with pytest.raises(CornetError, match="no corners"):
+        estimate_poses(round_part, extract_corners(round_part), np.zeros((1, 7, 2)), image, CAMERA)
+    assert estimate_poses(model, corners, np.zeros((0, 7, 2)), image, CAMERA) == []
+    nan = np.full((2, 7, 2), 100.0)
+    nan[1, 3, 0] = np.nan
+    with pytest.raises(CornetError, match=r"detections \[1\].*non-finite"):
+        estimate_poses(model, corners, nan, image, CAMERA)
+    with pytest.raises(GeometryError, match="camera is 720x540"):
+        estimate_poses(model, corners, np.zeros((1, 7, 2)), np.zeros((480, 640, 3), np.uint8), CAMERA)
