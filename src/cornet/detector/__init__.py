@@ -1,0 +1,1 @@
+"""The generic corner detector: Faster R-CNN with a control-point branch."""

@@ -1,0 +1,93 @@
+"""Detector checkpoints: weights, architecture, control-point spacing, input size, version.
+
+Files are plain ``torch.save`` dicts of tensors, numbers and strings, read back with
+``torch.load(weights_only=True)``: nothing in them is unpickled as code.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import io
+from pathlib import Path
+
+import torch
+
+from cornet import __version__
+from cornet.detector.model import DetectorConfig, build_model
+from cornet.errors import CornetError
+from cornet.io import write_atomic
+
+CHECKPOINT_FORMAT = "cornet-detector/1"
+
+
+class CheckpointError(CornetError, ValueError):
+    """A checkpoint file that is missing, corrupt, or from another cornet format."""
+
+
+def save_checkpoint(
+    path: str | Path,
+    model: torch.nn.Module,
+    config: DetectorConfig,
+    spacing: float,
+    input_size: tuple[int, int],
+    half: bool = False,
+    **extra,
+) -> Path:
+    """Write a checkpoint atomically. ``extra`` holds training state (optimizer, step, ...)."""
+    state = {k: (v.half() if half and v.is_floating_point() else v) for k, v in model.state_dict().items()}
+    payload = {
+        "format": CHECKPOINT_FORMAT,
+        "cornet_version": __version__,
+        "config": {k: list(v) if isinstance(v, tuple) else v for k, v in dataclasses.asdict(config).items()},
+        "spacing": float(spacing),
+        "input_size": list(input_size),
+        "model": state,
+        **extra,
+    }
+    buffer = io.BytesIO()
+    torch.save(payload, buffer)
+    data = buffer.getvalue()
+    return write_atomic(path, lambda stream: stream.write(data))
+
+
+def read_checkpoint(path: str | Path, map_location: str = "cpu") -> dict:
+    """The checkpoint's dict, checked for format; raises CheckpointError with the reason."""
+    path = Path(path)
+    if not path.is_file():
+        raise CheckpointError(f"{path}: no such checkpoint file")
+    try:
+        payload = torch.load(path, map_location=map_location, weights_only=True)
+    except Exception as error:  # torch raises several types for truncated or foreign files
+        raise CheckpointError(
+            f"{path}: not a readable checkpoint ({type(error).__name__}: {error})"
+        ) from None
+    if not isinstance(payload, dict) or "format" not in payload:
+        raise CheckpointError(f"{path}: not a cornet detector checkpoint (no format field)")
+    if payload["format"] != CHECKPOINT_FORMAT:
+        raise CheckpointError(
+            f"{path}: checkpoint format {payload['format']!r} (cornet {payload.get('cornet_version', '?')}); "
+            f"this cornet {__version__} reads {CHECKPOINT_FORMAT!r}"
+        )
+    return payload
+
+
+def detector_config(payload: dict) -> DetectorConfig:
+    fields = {f.name for f in dataclasses.fields(DetectorConfig)}
+    raw = payload["config"]
+    unknown = set(raw) - fields
+    if unknown:
+        raise CheckpointError(f"checkpoint has unknown architecture fields {sorted(unknown)}")
+    return DetectorConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in raw.items()})
+
+
+def load_model(path: str | Path, device: str = "cpu") -> tuple[torch.nn.Module, dict]:
+    """The model of a checkpoint, in eval mode and float32, and the checkpoint's dict."""
+    payload = read_checkpoint(path)
+    config = detector_config(payload)
+    model = build_model(config, pretrained_backbone=False)
+    state = {k: v.float() if v.is_floating_point() else v for k, v in payload["model"].items()}
+    try:
+        model.load_state_dict(state)
+    except RuntimeError as error:
+        raise CheckpointError(f"{path}: weights do not fit the stored architecture ({error})") from None
+    return model.to(device).eval(), payload

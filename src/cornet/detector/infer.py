@@ -1,0 +1,108 @@
+"""Running a trained corner detector: ``Detector.detect(image) -> Detections``."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from cornet.detector.checkpoint import load_model
+from cornet.detector.model import image_to_tensor
+from cornet.errors import CornetError
+
+DEFAULT_CHECKPOINT = Path(__file__).resolve().parents[1] / "assets" / "detector.pt"
+
+
+@dataclass(frozen=True)
+class Detections:
+    """Corners detected in one image.
+
+    Attributes:
+        boxes: (N, 4) [x0, y0, x1, y1] pixels.
+        scores: (N,) in [0, 1], sorted decreasing.
+        points: (N, 7, 2) predicted control points, pixels, in the canonical ordering.
+    """
+
+    boxes: np.ndarray
+    scores: np.ndarray
+    points: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.scores)
+
+    def above(self, threshold: float) -> Detections:
+        keep = self.scores >= threshold
+        return Detections(self.boxes[keep], self.scores[keep], self.points[keep])
+
+    @staticmethod
+    def empty() -> Detections:
+        return Detections(np.zeros((0, 4)), np.zeros(0), np.zeros((0, 7, 2)))
+
+    def to_json(self) -> dict:
+        return {
+            "detections": [
+                {
+                    "box": np.round(self.boxes[i], 2).tolist(),
+                    "score": round(float(self.scores[i]), 5),
+                    "control_points": np.round(self.points[i], 2).tolist(),
+                }
+                for i in range(len(self))
+            ]
+        }
+
+    @staticmethod
+    def from_json(data: dict, source: str = "detections JSON") -> Detections:
+        try:
+            items = data["detections"]
+            if not items:
+                return Detections.empty()
+            boxes = np.array([d["box"] for d in items], float).reshape(-1, 4)
+            scores = np.array([d.get("score", 1.0) for d in items], float)
+            points = np.array([d["control_points"] for d in items], float).reshape(-1, 7, 2)
+        except (KeyError, TypeError, ValueError) as error:
+            raise CornetError(
+                f"{source}: malformed detections ({error}); expected "
+                f'{{"detections": [{{"box": [4], "score", "control_points": [7 x 2]}}]}}'
+            ) from None
+        return Detections(boxes, scores, points)
+
+
+class Detector:
+    """A corner detector loaded from a checkpoint (default: the one shipped with cornet)."""
+
+    def __init__(
+        self, checkpoint: str | Path | None = None, device: str = "cpu", score_threshold: float = 0.3
+    ):
+        path = Path(checkpoint) if checkpoint else DEFAULT_CHECKPOINT
+        if device.startswith("cuda") and not torch.cuda.is_available():
+            raise CornetError("--device cuda: no CUDA device is available here")
+        self.model, payload = load_model(path, device)
+        self.device = device
+        self.spacing = float(payload["spacing"])
+        self.checkpoint = path
+        self.score_threshold = score_threshold
+
+    @torch.no_grad()
+    def detect_batch(self, images: list[np.ndarray]) -> list[Detections]:
+        """Detect corners in RGB uint8 images (H, W, 3), one forward pass for all."""
+        for k, image in enumerate(images):
+            if image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8:
+                raise CornetError(f"image {k}: expected RGB uint8 (H, W, 3), got {image.dtype} {image.shape}")
+        tensors = [image_to_tensor(image).to(self.device) for image in images]
+        outputs = self.model(tensors)
+        results = []
+        for out in outputs:
+            scores = out["scores"].float().cpu().numpy()
+            order = np.argsort(-scores, kind="stable")
+            detections = Detections(
+                out["boxes"].float().cpu().numpy()[order],
+                scores[order],
+                out["control_points"].float().cpu().numpy()[order],
+            )
+            results.append(detections.above(self.score_threshold))
+        return results
+
+    def detect(self, image: np.ndarray) -> Detections:
+        return self.detect_batch([image])[0]

@@ -1,0 +1,320 @@
+"""Training the corner detector: a plain PyTorch loop, resumable, logged, plotted.
+
+A run folder holds::
+
+    RUN/train_settings.json   what ran
+    RUN/last.pt               full state (weights, optimizer, schedule, step, RNG): --resume
+    RUN/detector.pt           half-precision weights only, the file to ship
+    RUN/train_log.csv         step, time, learning rate and every named loss
+    RUN/val_log.csv           step and validation figures (AP50, recall, point errors)
+    RUN/curves.png            the two logs as plots
+
+The data order is a function of (seed, epoch) and each sample's crop and augmentation of
+(seed, epoch, index), so a resumed run continues exactly where it stopped.
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import math
+import signal
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch.utils.data import DataLoader
+
+from cornet.data.corner_dataset import CornerSample, CornerTrainingSet, collate, read_corner_samples
+from cornet.detector.checkpoint import CheckpointError, detector_config, read_checkpoint, save_checkpoint
+from cornet.detector.metrics import DetectionTally
+from cornet.detector.model import DetectorConfig, build_model, image_to_tensor
+from cornet.errors import CornetError
+from cornet.io import read_image, read_json, write_image, write_json
+
+LOSS_NAMES = ("loss_objectness", "loss_rpn_box_reg", "loss_classifier", "loss_box_reg", "loss_points")
+
+
+@dataclass(frozen=True)
+class TrainSettings:
+    data: str
+    out: str
+    val: tuple[str, ...] = ()
+    steps: int = 40000
+    batch_size: int = 2
+    lr: float = 2e-4
+    weight_decay: float = 1e-4
+    warmup_steps: int = 500
+    crop: tuple[int, int] = (448, 448)
+    seed: int = 0
+    device: str = "cpu"
+    checkpoint_every: int = 250
+    val_every: int = 2000
+    val_images: int = 150
+    workers: int = 1
+    threads: int = 2
+    backbone: str = "efficientnet_lite0"
+    pretrained: bool = True
+
+
+def _learning_rate_factor(step: int, settings: TrainSettings) -> float:
+    if step < settings.warmup_steps:
+        return (step + 1) / settings.warmup_steps
+    progress = min(1.0, (step - settings.warmup_steps) / max(1, settings.steps - settings.warmup_steps))
+    return 0.05 + 0.95 * 0.5 * (1 + math.cos(math.pi * progress))
+
+
+@torch.no_grad()
+def evaluate(
+    model: torch.nn.Module, samples: list[CornerSample], device: str, max_images: int | None = None
+) -> dict[str, float]:
+    """Detection figures of ``model`` on whole images of ``samples``."""
+    was_training = model.training
+    model.eval()
+    tally = DetectionTally()
+    chosen = samples[:max_images] if max_images else samples
+    for start in range(0, len(chosen), 2):
+        batch = chosen[start : start + 2]
+        outputs = model([image_to_tensor(read_image(s.rgb_path)).to(device) for s in batch])
+        for sample, out in zip(batch, outputs, strict=True):
+            tally.add(
+                out["boxes"].cpu().numpy(),
+                out["scores"].cpu().numpy(),
+                out["control_points"].cpu().numpy(),
+                sample.boxes,
+                sample.points,
+            )
+    model.train(was_training)
+    return tally.summary()
+
+
+def _append_csv(path: Path, row: dict) -> None:
+    new = not path.exists()
+    with path.open("a", newline="") as stream:
+        writer = csv.DictWriter(stream, fieldnames=list(row))
+        if new:
+            writer.writeheader()
+        writer.writerow(row)
+
+
+def plot_curves(run: Path) -> Path | None:
+    """curves.png: smoothed losses and validation figures against steps."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    log = run / "train_log.csv"
+    if not log.exists():
+        return None
+    with log.open() as stream:
+        rows = list(csv.DictReader(stream))
+    if not rows:
+        return None
+    figure, (left, right) = plt.subplots(1, 2, figsize=(12, 4.5))
+    steps = np.array([float(r["step"]) for r in rows])
+    window = max(1, len(rows) // 100)
+    for name in (*LOSS_NAMES, "loss"):
+        values = np.array([float(r[name]) for r in rows])
+        smooth = np.convolve(values, np.ones(window) / window, mode="valid")
+        left.plot(steps[window - 1 :], smooth, label=name, linewidth=2 if name == "loss" else 1)
+    left.set_yscale("log")
+    left.set_xlabel("step")
+    left.set_title("training losses")
+    left.legend(fontsize=8)
+    val_log = run / "val_log.csv"
+    if val_log.exists():
+        with val_log.open() as stream:
+            val_rows = list(csv.DictReader(stream))
+        for prefix in sorted({r["set"] for r in val_rows}):
+            chosen = [r for r in val_rows if r["set"] == prefix]
+            x = [float(r["step"]) for r in chosen]
+            right.plot(x, [float(r["ap50"]) for r in chosen], "o-", label=f"{prefix}: AP50")
+            right.plot(x, [float(r["recall"]) for r in chosen], "s--", label=f"{prefix}: recall")
+        axis = right.twinx()
+        for prefix in sorted({r["set"] for r in val_rows}):
+            chosen = [r for r in val_rows if r["set"] == prefix]
+            axis.plot(
+                [float(r["step"]) for r in chosen],
+                [float(r["point_error_median"]) for r in chosen],
+                ":",
+                label=f"{prefix}: median point error (px)",
+            )
+        axis.set_ylabel("pixels")
+        axis.legend(fontsize=8, loc="center right")
+        right.legend(fontsize=8, loc="lower right")
+    right.set_xlabel("step")
+    right.set_title("validation")
+    figure.tight_layout()
+    path = run / "curves.png"
+    from io import BytesIO
+
+    buffer = BytesIO()
+    figure.savefig(buffer, format="png", dpi=90)
+    plt.close(figure)
+    import cv2
+
+    image = cv2.imdecode(np.frombuffer(buffer.getvalue(), np.uint8), cv2.IMREAD_COLOR)
+    write_image(path, image[..., ::-1])
+    return path
+
+
+class _StopFlag:
+    """Turns SIGINT/SIGTERM into a request to save and stop after the current step."""
+
+    def __init__(self) -> None:
+        self.stop = False
+        self._previous = {}
+
+    def __enter__(self):
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            self._previous[sig] = signal.signal(sig, self._handle)
+        return self
+
+    def _handle(self, signum, frame) -> None:
+        if self.stop:  # a second Ctrl-C stops at once
+            raise KeyboardInterrupt
+        self.stop = True
+        print("\nstopping after this step; the run resumes with --resume", flush=True)
+
+    def __exit__(self, *exc) -> None:
+        for sig, handler in self._previous.items():
+            signal.signal(sig, handler)
+
+
+def train(settings: TrainSettings, resume: bool = False, progress: bool = True) -> dict:
+    """Train (or continue training) a corner detector; returns the last validation figures."""
+    run = Path(settings.out)
+    torch.set_num_threads(settings.threads)
+    samples, spacing = read_corner_samples(settings.data)
+    val_sets = {Path(v).name: read_corner_samples(v)[0] for v in settings.val}
+    for name, (_, val_spacing) in ((Path(v).name, read_corner_samples(v)) for v in settings.val):
+        if val_spacing != spacing:
+            raise CornetError(f"validation set {name} has spacing {val_spacing}, the training data {spacing}")
+
+    settings_path = run / "train_settings.json"
+    last = run / "last.pt"
+    if last.exists() and not resume:
+        raise CornetError(
+            f"{run} already holds a run (last.pt): pass --resume to continue it, or choose another --out"
+        )
+    if resume and not last.exists():
+        raise CornetError(f"{run}: nothing to resume (no last.pt)")
+
+    config = DetectorConfig(backbone=settings.backbone)
+    torch.manual_seed(settings.seed)
+    step, state = 0, None
+    if resume:
+        state = read_checkpoint(last)
+        config = detector_config(state)
+        if float(state["spacing"]) != spacing:
+            raise CheckpointError(f"{last}: trained with spacing {state['spacing']}, the data has {spacing}")
+        step = int(state["step"])
+        previous = read_json(settings_path) if settings_path.exists() else {}
+        if previous.get("steps") != settings.steps:
+            print(
+                f"note: total steps changed from {previous.get('steps')} to {settings.steps}; "
+                "the schedule follows the new total"
+            )
+    model = build_model(config, pretrained_backbone=settings.pretrained and state is None).to(settings.device)
+    parameters = [p for p in model.parameters() if p.requires_grad]
+    optimizer = torch.optim.AdamW(parameters, lr=settings.lr, weight_decay=settings.weight_decay)
+    if state is not None:
+        model.load_state_dict(state["model"])
+        optimizer.load_state_dict(state["optimizer"])
+        torch.set_rng_state(state["torch_rng"])
+    run.mkdir(parents=True, exist_ok=True)
+    write_json(settings_path, dataclasses.asdict(settings))
+
+    dataset = CornerTrainingSet(samples, crop=settings.crop, seed=settings.seed)
+    steps_per_epoch = len(dataset) // settings.batch_size
+    if steps_per_epoch == 0:
+        raise CornetError(
+            f"{settings.data}: {len(dataset)} images, fewer than one batch of {settings.batch_size}"
+        )
+
+    def save() -> None:
+        extra = {"step": step, "optimizer": optimizer.state_dict(), "torch_rng": torch.get_rng_state()}
+        save_checkpoint(last, model, config, spacing, settings.crop, **extra)
+        save_checkpoint(run / "detector.pt", model, config, spacing, settings.crop, half=True, step=step)
+
+    def validate() -> dict:
+        figures = {}
+        for name, val_samples in val_sets.items():
+            result = evaluate(model, val_samples, settings.device, settings.val_images)
+            _append_csv(
+                run / "val_log.csv",
+                {"step": step, "set": name, **{k: round(v, 4) for k, v in result.items()}},
+            )
+            figures[name] = result
+            print(
+                f"step {step} validation {name}: " + ", ".join(f"{k} {v:.3f}" for k, v in result.items()),
+                flush=True,
+            )
+        plot_curves(run)
+        return figures
+
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=settings.steps, initial=step, unit="step", desc=f"train {run.name}", smoothing=0.02)
+    model.train()
+    figures: dict = {}
+    started = time.perf_counter()
+    with _StopFlag() as flag:
+        while step < settings.steps and not flag.stop:
+            epoch, offset = divmod(step, steps_per_epoch)
+            dataset.epoch = epoch
+            order = np.random.default_rng([settings.seed, epoch]).permutation(len(dataset))
+            order = order[offset * settings.batch_size : steps_per_epoch * settings.batch_size].tolist()
+            loader = DataLoader(
+                dataset,
+                batch_size=settings.batch_size,
+                sampler=order,
+                collate_fn=collate,
+                num_workers=settings.workers,
+                drop_last=True,
+            )
+            for images, targets in loader:
+                factor = _learning_rate_factor(step, settings)
+                for group in optimizer.param_groups:
+                    group["lr"] = settings.lr * factor
+                images = [i.to(settings.device) for i in images]
+                targets = [{k: v.to(settings.device) for k, v in t.items()} for t in targets]
+                losses = model(images, targets)
+                loss = sum(losses.values())
+                if not torch.isfinite(loss):
+                    raise CornetError(
+                        f"step {step}: the loss is not finite ({ {k: float(v) for k, v in losses.items()} })"
+                    )
+                optimizer.zero_grad(set_to_none=True)
+                loss.backward()
+                torch.nn.utils.clip_grad_norm_(parameters, 10.0)
+                optimizer.step()
+                step += 1
+                row = {
+                    "step": step,
+                    "epoch": epoch,
+                    "seconds": round(time.perf_counter() - started, 1),
+                    "lr": settings.lr * factor,
+                }
+                row.update({name: round(float(losses[name]), 5) for name in LOSS_NAMES})
+                row["loss"] = round(float(loss), 5)
+                _append_csv(run / "train_log.csv", row)
+                if bar:
+                    bar.update(1)
+                    bar.set_postfix(loss=f"{row['loss']:.3f}", points=f"{row['loss_points']:.3f}")
+                if step % settings.checkpoint_every == 0 or step == settings.steps:
+                    save()
+                if val_sets and (step % settings.val_every == 0 or step == settings.steps):
+                    figures = validate()
+                if step >= settings.steps or flag.stop:
+                    break
+    save()
+    plot_curves(run)
+    if bar:
+        bar.close()
+    return figures

@@ -1,0 +1,114 @@
+"""The corner detector: encode/decode, losses that fall, checkpoints, the dataset loader."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from cornet.assets import TLESS_MODELS
+from cornet.data.corner_dataset import CornerTrainingSet, collate, crop_corners, read_corner_samples
+from cornet.detector.checkpoint import CheckpointError, load_model, read_checkpoint, save_checkpoint
+from cornet.detector.model import DetectorConfig, build_model, decode_points, encode_points
+from cornet.synth.dataset import SynthJob, synthesize
+from cornet.synth.scene import SceneSettings
+
+TINY = DetectorConfig(fpn_channels=32, head_hidden=128, point_hidden=64, anchor_sizes=(24, 48, 96, 192))
+
+
+@pytest.fixture(scope="module")
+def tiny_dataset(tmp_path_factory):
+    out = tmp_path_factory.mktemp("detector") / "data"
+    job = SynthJob(
+        SceneSettings(objects=(19, 25, 27), instances=(3, 4), primitives=(0, 0)), images=4, seed=11
+    )
+    synthesize(out, job, TLESS_MODELS, workers=1, progress=False)
+    return out
+
+
+def test_control_point_codes_decode_to_the_same_image_points():
+    rng = np.random.default_rng(0)
+    boxes = torch.tensor(
+        np.sort(rng.uniform(0, 700, (20, 2, 2)), axis=1).reshape(20, 4)[:, [0, 2, 1, 3]], dtype=torch.float64
+    )
+    boxes = torch.stack([boxes[:, 0], boxes[:, 2], boxes[:, 1], boxes[:, 3]], dim=1)  # x0 y0 x1 y1
+    boxes[:, 2:] = boxes[:, :2] + torch.rand(20, 2, dtype=torch.float64) * 200 + 5
+    points = torch.tensor(rng.uniform(-50, 750, (20, 7, 2)))
+    codes = encode_points(points, boxes)
+    assert torch.allclose(decode_points(codes, boxes), points, atol=1e-9)
+    # The box's own corners encode to ±0.5.
+    corners = torch.stack([boxes[:, :2], boxes[:, 2:]], dim=1).repeat(1, 4, 1)[:, :7]
+    assert torch.allclose(
+        encode_points(corners, boxes).abs(), torch.full((20, 7, 2), 0.5, dtype=torch.float64)
+    )
+
+
+def test_losses_are_finite_and_fall_when_overfitting_one_image(tiny_dataset):
+    torch.manual_seed(0)
+    samples, _ = read_corner_samples(tiny_dataset)
+    sample = max(samples, key=lambda s: len(s.boxes))
+    dataset = CornerTrainingSet([sample], crop=(288, 288), seed=0, augment=False)
+    images, targets = collate([dataset[0]])
+    assert len(targets[0]["boxes"]) > 0
+    model = build_model(TINY)
+    model.train()
+    optimizer = torch.optim.AdamW([p for p in model.parameters() if p.requires_grad], lr=1e-3)
+    history = []
+    for _ in range(20):
+        losses = model(images, targets)
+        assert set(losses) == {
+            "loss_objectness",
+            "loss_rpn_box_reg",
+            "loss_classifier",
+            "loss_box_reg",
+            "loss_points",
+        }
+        total = sum(losses.values())
+        assert torch.isfinite(total)
+        history.append({k: float(v) for k, v in losses.items()})
+        optimizer.zero_grad()
+        total.backward()
+        optimizer.step()
+
+    def mean(steps, key=None):
+        return np.mean([h[key] if key else sum(h.values()) for h in steps])
+
+    assert mean(history[-3:]) < 0.7 * mean(history[:3])
+    assert mean(history[-3:], "loss_points") < 0.7 * mean(history[:3], "loss_points")
+
+
+def test_checkpoint_round_trip_gives_identical_outputs(tmp_path):
+    torch.manual_seed(1)
+    model = build_model(TINY).eval()
+    image = torch.rand(3, 160, 200)
+    save_checkpoint(tmp_path / "model.pt", model, TINY, spacing=20.0, input_size=(384, 384), step=7)
+    loaded, payload = load_model(tmp_path / "model.pt")
+    assert payload["spacing"] == 20.0 and payload["step"] == 7
+    with torch.no_grad():
+        a, b = model([image])[0], loaded([image])[0]
+    for key in ("boxes", "scores", "control_points"):
+        assert torch.equal(a[key], b[key])
+
+
+def test_foreign_and_corrupt_checkpoints_fail_clearly(tmp_path):
+    torch.save({"format": "cornet-detector/0", "cornet_version": "0.0.1"}, tmp_path / "old.pt")
+    with pytest.raises(CheckpointError, match="format 'cornet-detector/0'"):
+        read_checkpoint(tmp_path / "old.pt")
+    (tmp_path / "broken.pt").write_bytes(b"not a checkpoint")
+    with pytest.raises(CheckpointError, match="not a readable checkpoint"):
+        read_checkpoint(tmp_path / "broken.pt")
+    torch.save({"weights": torch.zeros(3)}, tmp_path / "other.pt")
+    with pytest.raises(CheckpointError, match="no format field"):
+        read_checkpoint(tmp_path / "other.pt")
+    with pytest.raises(CheckpointError, match="no such checkpoint"):
+        read_checkpoint(tmp_path / "absent.pt")
+
+
+def test_crops_keep_corners_whose_apex_and_most_of_the_box_are_inside():
+    boxes = np.array([[10, 10, 50, 50], [90, 90, 130, 130], [-30, 10, 10, 50]], np.float32)
+    points = np.zeros((3, 7, 2), np.float32)
+    points[:, 0] = [[30, 30], [110, 110], [-10, 30]]
+    kept_boxes, kept_points = crop_corners(boxes, points, 0, 0, 100, 100)
+    assert len(kept_boxes) == 1 and np.allclose(kept_points[0, 0], [30, 30])
+    shifted, _ = crop_corners(boxes, points, 5, 5, 100, 100)
+    assert np.allclose(shifted[0], [5, 5, 45, 45])
