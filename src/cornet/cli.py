@@ -440,6 +440,210 @@ def _run_detect(args) -> int:
     return 0
 
 
+# -- estimate -----------------------------------------------------------------------------
+def _add_estimate(sub) -> None:
+    p = sub.add_parser(
+        "estimate",
+        help="estimate the 6D poses of a CAD model in an image",
+        description=(
+            "Find a new object in an image from its CAD model alone: detect corners (shipped "
+            "detector, or --detections), match them with the model's 3D corners, refine, score "
+            "against the image gradients. Writes the poses as JSON (R row-major, t in mm, score, "
+            "inliers) and an overlay with each pose's 3D box and outline."
+        ),
+    )
+    p.add_argument("--model", required=True, help="CAD mesh in mm (PLY, OBJ, STL)")
+    p.add_argument("--image", required=True, help="RGB image")
+    p.add_argument(
+        "--camera", required=True, help='camera JSON: {"cam_K": [9 numbers]} (BOP), {"K": 3x3} or fx/fy/cx/cy'
+    )
+    p.add_argument("--detections", help="detections JSON from `cornet detect` (default: run the detector)")
+    p.add_argument("--checkpoint", help="detector checkpoint (default: the shipped one)")
+    p.add_argument("--out", default="poses.json", help="JSON output (default: %(default)s)")
+    p.add_argument("--overlay", help="overlay PNG")
+    p.add_argument(
+        "--max-poses", type=int, default=5, help="poses to keep, best first (default: %(default)s)"
+    )
+    p.add_argument("--scale", type=float, help="factor from the model file's unit to mm")
+    p.add_argument("--device", default="cpu", help="cpu or cuda (default: %(default)s)")
+    p.set_defaults(run=_run_estimate)
+
+
+def _run_estimate(args) -> int:
+    from dataclasses import replace
+
+    from cornet.data.bop import read_camera_file
+    from cornet.detector.infer import Detections, Detector
+    from cornet.io import read_image, read_json, write_json
+    from cornet.pipeline import Target, run_image
+    from cornet.pose import PoseSettings
+
+    image = read_image(args.image)
+    camera = read_camera_file(args.camera, image.shape[1], image.shape[0])
+    model = _load_model(args.model, args.scale)
+    target = Target.from_model(1, model)
+    if len(target.corners) == 0:
+        raise CornetError(f"{args.model}: the model has no corners; CorNet needs objects with 3D corners")
+    detector, detections, spacing = None, None, DEFAULT_SPACING_MM
+    if args.detections:
+        data = read_json(args.detections, "detections file")
+        detections = Detections.from_json(data, args.detections)
+        spacing = float(data.get("spacing", DEFAULT_SPACING_MM))
+    else:
+        detector = Detector(args.checkpoint, args.device)
+        spacing = detector.spacing
+    settings = replace(PoseSettings(spacing=spacing), max_results=args.max_poses)
+    result = run_image(image, camera, [target], detector, detections, settings)
+    poses = result.poses[1]
+    write_json(
+        args.out,
+        {
+            "model": args.model,
+            "image": args.image,
+            "seconds": {
+                "detection": round(result.detection_seconds, 3),
+                "pose": round(result.pose_seconds[1], 3),
+            },
+            "poses": [
+                {
+                    "R": p.pose.R.ravel().round(8).tolist(),
+                    "t": p.pose.t.round(4).tolist(),
+                    "score": round(p.score, 5),
+                    "confidence": round(p.confidence, 5),
+                    "inliers": p.inliers,
+                }
+                for p in poses
+            ],
+        },
+    )
+    print(
+        f"{args.image}: {len(result.detections)} corners detected, {len(poses)} poses "
+        f"(best score {poses[0].score:.3f}, {poses[0].inliers} inliers)"
+        if poses
+        else f"{args.image}: {len(result.detections)} corners detected, no pose found"
+    )
+    print(f"detection {result.detection_seconds:.2f} s, pose {result.pose_seconds[1]:.2f} s -> {args.out}")
+    if args.overlay:
+        from cornet.draw import ESTIMATE_COLOR, draw_detections, draw_pose, label
+        from cornet.io import write_image
+
+        canvas = draw_detections(image, result.detections)
+        for rank, hypothesis in enumerate(poses):
+            draw_pose(
+                canvas, model, hypothesis.pose, camera, ESTIMATE_COLOR if rank == 0 else (120, 160, 255)
+            )
+        if poses:
+            label(canvas, f"best: score {poses[0].score:.2f}, {poses[0].inliers} corners", (8, 20))
+        write_image(args.overlay, canvas)
+        print(f"overlay -> {args.overlay}")
+    return 0
+
+
+# -- eval ---------------------------------------------------------------------------------
+def _add_eval(sub) -> None:
+    p = sub.add_parser(
+        "eval",
+        help="run cornet on a BOP dataset (e.g. T-LESS) and report the paper's and BOP's metrics",
+        description=(
+            "Run detection and pose estimation on the images of each SCENE:OBJ target of a BOP "
+            "dataset (parallel, resumable: run it again to continue), write a BOP results CSV, "
+            "and score it: the paper's Table 1 (AD{D|I} at 10/20/30%% of the diameter, detection "
+            "rate at IoU > 0.4), BOP 2019 AR (MSSD, MSPD, VSD when depth exists), recall curves "
+            "and overlays. With --results, score any method's BOP CSV the same way."
+        ),
+    )
+    p.add_argument("--dataset", required=True, help="BOP dataset folder (e.g. a T-LESS download)")
+    p.add_argument("--split", default="test_primesense", help="split folder (default: %(default)s)")
+    p.add_argument(
+        "--targets",
+        help="SCENE:OBJ pairs, e.g. 2:7,3:8 (default: the paper's 12 T-LESS targets; "
+        "with --results, every pair in the CSV)",
+    )
+    p.add_argument("--results", help="score this BOP results CSV instead of running cornet")
+    p.add_argument("--out", default="results", help="output folder (default: %(default)s)")
+    p.add_argument("--checkpoint", help="detector checkpoint (default: the shipped one)")
+    p.add_argument("--max-images", type=int, help="at most this many images per target, evenly spaced")
+    p.add_argument("--workers", type=int, default=2, help="processes (default: %(default)s)")
+    p.add_argument("--overlays", type=int, default=3, help="overlay images per target (default: %(default)s)")
+    p.add_argument(
+        "--min-visib", type=float, default=0.1, help="skip instances less visible (default: %(default)s)"
+    )
+    p.add_argument("--device", default="cpu", help="cpu or cuda (default: %(default)s)")
+    p.set_defaults(run=_run_eval)
+
+
+def _run_eval(args) -> int:
+    import numpy as np
+
+    from cornet.data.bop import BopDataset
+    from cornet.eval.bop_results import read_results, write_results
+    from cornet.eval.report import write_report
+    from cornet.eval.run import (
+        PAPER_TARGETS,
+        estimates_of,
+        evaluated_images,
+        image_tasks,
+        parse_targets,
+        run_evaluation,
+    )
+    from cornet.eval.score import score_estimates
+
+    out = Path(args.out)
+    dataset = BopDataset(args.dataset, args.split)
+    if args.results:
+        estimates = read_results(args.results)
+        targets = (
+            parse_targets(args.targets)
+            if args.targets
+            else sorted({(e.scene_id, e.obj_id) for e in estimates})
+        )
+        images = None
+        title = f"{Path(args.results).name} on {dataset.root.name}/{args.split}"
+    else:
+        targets = parse_targets(args.targets) if args.targets else list(PAPER_TARGETS)
+        tasks = image_tasks(dataset, targets, args.max_images)
+        entries = run_evaluation(dataset, tasks, out, args.checkpoint, args.workers, args.device)
+        estimates = estimates_of(entries)
+        csv_path = write_results(out / f"cornet_{dataset.root.name}-{args.split}.csv", estimates)
+        print(f"BOP results -> {csv_path}")
+        images = evaluated_images(tasks)
+        title = f"cornet on {dataset.root.name}/{args.split}"
+        seconds = [e["time"] for e in entries]
+        detection = [e["detection_seconds"] for e in entries]
+        print(
+            f"{len(entries)} images: {np.mean(detection):.2f} s detection + "
+            f"{np.mean(seconds) - np.mean(detection):.2f} s poses per image (mean)"
+        )
+    results = score_estimates(dataset, estimates, targets, images, min_visib=args.min_visib)
+    markdown = write_report(out, results, targets, title)
+    _write_overlays(out / "overlays", dataset, estimates, results, targets, args.overlays)
+    print(markdown)
+    print(f"report -> {out / 'table.md'}, {out / 'table.csv'}, {out / 'recall.png'}, {out / 'overlays'}/")
+    return 0
+
+
+def _write_overlays(folder: Path, dataset, estimates, results, targets, per_target: int) -> None:
+    from cornet.draw import ESTIMATE_COLOR, GT_COLOR, draw_pose, label
+    from cornet.io import write_image
+
+    best = {}
+    for e in sorted(estimates, key=lambda e: e.score):
+        best[(e.scene_id, e.im_id, e.obj_id)] = e
+    for scene_id, obj_id in targets:
+        chosen = [r for r in results if r.scene_id == scene_id and r.obj_id == obj_id]
+        for r in chosen[:: max(1, len(chosen) // max(per_target, 1))][:per_target]:
+            record = dataset.image(scene_id, r.im_id)
+            model = dataset.model(obj_id)
+            canvas = record.rgb()
+            draw_pose(canvas, model, record.gts[r.gt_index].pose, record.camera, GT_COLOR)
+            estimate = best.get((scene_id, r.im_id, obj_id))
+            if estimate is not None:
+                draw_pose(canvas, model, estimate.pose, record.camera, ESTIMATE_COLOR)
+            text = f"obj {obj_id}: AD{{D|I}} {100 * r.ad_di / r.diameter:.1f}% of diameter, IoU {r.iou:.2f}"
+            label(canvas, text if r.found else f"obj {obj_id}: not found", (8, 20))
+            write_image(folder / f"{scene_id:06d}_{r.im_id:06d}_obj{obj_id:06d}.png", canvas)
+
+
 # -- demo ---------------------------------------------------------------------------------
 def _add_demo(sub) -> None:
     p = sub.add_parser(
@@ -485,7 +689,16 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-_SUBCOMMANDS = [_add_corners, _add_info, _add_synth, _add_train, _add_detect, _add_demo]
+_SUBCOMMANDS = [
+    _add_corners,
+    _add_info,
+    _add_synth,
+    _add_train,
+    _add_detect,
+    _add_estimate,
+    _add_eval,
+    _add_demo,
+]
 
 
 def main(argv: list[str] | None = None) -> int:

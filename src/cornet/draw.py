@@ -144,3 +144,20 @@ def draw_detections(image: np.ndarray, detections, max_count: int = 200) -> np.n
         shade = int(80 + 175 * float(detections.scores[i]))
         cv2.rectangle(canvas, _point((x0, y0)), _point((x1, y1)), (shade, shade, shade), 1)
     return canvas
+
+
+def draw_pose(
+    image: np.ndarray, model: CadModel, pose: Pose, camera: Camera, color, contour: bool = True
+) -> np.ndarray:
+    """Draw a pose on ``image`` (in place): the model's 3D bounding box and its outline."""
+    if contour:
+        depth, _ = get_renderer().render_depth_normals([model], [pose], [camera])
+        draw_contour(image, depth[0] > 0, color, 1)
+    return draw_box(image, model, pose, camera, color, 2)
+
+
+def label(image: np.ndarray, text: str, origin: tuple[int, int], color=(255, 255, 255)) -> np.ndarray:
+    """Text with a dark outline, readable on any background (in place)."""
+    cv2.putText(image, text, origin, cv2.FONT_HERSHEY_SIMPLEX, 0.5, (0, 0, 0), 3, cv2.LINE_AA)
+    cv2.putText(image, text, origin, cv2.FONT_HERSHEY_SIMPLEX, 0.5, color, 1, cv2.LINE_AA)
+    return image

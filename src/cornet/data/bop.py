@@ -145,6 +145,37 @@ def camera_from_bop(entry: dict, width: int, height: int, where: str) -> tuple[C
     return Camera(K, width, height), float(entry.get("depth_scale", 1.0))
 
 
+def read_camera_file(path: str | Path, width: int, height: int) -> Camera:
+    """A user's camera JSON for an image of ``width`` × ``height``.
+
+    Accepted forms: ``{"cam_K": [9 numbers, row-major]}`` (BOP), ``{"K": [[3], [3], [3]]}``
+    or ``{"fx", "fy", "cx", "cy"}``; optional ``"width"`` and ``"height"`` must match the image.
+    """
+    data = read_json(path, "camera file")
+    if not isinstance(data, dict):
+        raise InputError(f"{path}: expected a JSON object with cam_K, K or fx/fy/cx/cy")
+    try:
+        if "cam_K" in data:
+            K = np.array(data["cam_K"], float).reshape(3, 3)
+        elif "K" in data:
+            K = np.array(data["K"], float).reshape(3, 3)
+        else:
+            K = np.array([[data["fx"], 0, data["cx"]], [0, data["fy"], data["cy"]], [0, 0, 1]], float)
+    except (KeyError, ValueError, TypeError) as error:
+        raise InputError(
+            f"{path}: cannot read the intrinsics ({error}); give cam_K, K or fx/fy/cx/cy"
+        ) from None
+    for key, actual in (("width", width), ("height", height)):
+        if key in data and int(data[key]) != actual:
+            raise InputError(f"{path}: the camera is for {key} {data[key]}, the image has {actual}")
+    if not (0 < K[0, 2] < width and 0 < K[1, 2] < height):
+        raise InputError(
+            f"{path}: principal point ({K[0, 2]:g}, {K[1, 2]:g}) lies outside the {width}x{height} image: "
+            f"these intrinsics do not fit this image"
+        )
+    return Camera(K, width, height)
+
+
 # -- reader -------------------------------------------------------------------------------
 class BopDataset:
     """A BOP dataset on disk, read lazily.

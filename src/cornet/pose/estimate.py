@@ -56,12 +56,14 @@ class PoseHypothesis:
     Attributes:
         pose: model to camera.
         score: gradient agreement in [0, 1] (see ``cornet.pose.score``).
+        confidence: what results are ranked by: score × sqrt(inliers / most inliers).
         inliers: number of detections explained by the pose.
         inlier_detections: their indices; corners: the matched CAD corner of each.
     """
 
     pose: Pose
     score: float
+    confidence: float
     inliers: int
     inlier_detections: np.ndarray
     corners: np.ndarray
@@ -217,7 +219,12 @@ def estimate_poses(
         members = np.flatnonzero(refined_inliers[h])
         results.append(
             PoseHypothesis(
-                poses[k], float(scores[k]), len(members), members, refined_matches.corner[h, members]
+                poses[k],
+                float(scores[k]),
+                float(ranking[k]),
+                len(members),
+                members,
+                refined_matches.corner[h, members],
             )
         )
     return results

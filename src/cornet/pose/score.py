@@ -103,6 +103,12 @@ def gradient_score(
     return float(numerator / denominator) if denominator > 0 else 0.0
 
 
+def image_gradients(image: np.ndarray) -> np.ndarray:
+    """(H, W, 2) smoothed gradient (gx, gy) of the strongest colour channel of an RGB image."""
+    gx, gy = _strongest_gradient(image.astype(np.float32) / 255.0)
+    return np.dstack([cv2.GaussianBlur(gx, (0, 0), 1.0), cv2.GaussianBlur(gy, (0, 0), 1.0)])
+
+
 def score_poses(
     model: CadModel,
     poses: list[Pose],
@@ -110,8 +116,12 @@ def score_poses(
     camera: Camera,
     crop: tuple[int, int] = (160, 120),
     orientation: bool = True,
+    gradients: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray, ScoreWindows]:
     """Score poses of ``model`` in ``image`` (RGB (H, W, 3)).
+
+    The image's gradients are computed once at full resolution (or passed in), then
+    resampled into each window: the correlation is normalised, so their scale cancels.
 
     Returns:
         scores (N,), crop masks (N, h, w) of the renderings, and the windows.
@@ -124,13 +134,11 @@ def score_poses(
         )
     windows = score_windows(model, poses, camera, crop)
     depth, normals = get_renderer().render_depth_normals([model] * len(poses), poses, windows.cameras)
-    image_float = image.astype(np.float32) / 255.0
+    field = image_gradients(image) if gradients is None else gradients
     scores = np.zeros(len(poses))
     for k in range(len(poses)):
-        window = image_window(image_float, windows.origin[k], windows.scale[k], crop)
-        gx, gy = _strongest_gradient(window)
-        gx, gy = cv2.GaussianBlur(gx, (0, 0), 1.0), cv2.GaussianBlur(gy, (0, 0), 1.0)
-        scores[k] = gradient_score(gx, gy, depth[k], normals[k], orientation)
+        window = image_window(field, windows.origin[k], windows.scale[k], crop)
+        scores[k] = gradient_score(window[..., 0], window[..., 1], depth[k], normals[k], orientation)
     return scores, depth > 0, windows
 
 

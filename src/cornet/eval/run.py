@@ -1,0 +1,209 @@
+"""Running cornet over a BOP dataset's targets: parallel, resumable, with a BOP results CSV.
+
+Each image is one task: detect corners once, estimate the poses of the image's target
+objects. Finished images are appended to ``OUT/estimates.jsonl`` (one JSON line each, flushed),
+so a stopped run skips them when started again; a half-written last line is ignored.
+"""
+
+from __future__ import annotations
+
+import json
+import multiprocessing
+import os
+from collections import defaultdict
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from cornet.data.bop import BopDataset
+from cornet.eval.bop_results import Estimate
+from cornet.geometry import Pose, nearest_rotation
+from cornet.io import InputError
+
+PAPER_TARGETS = (
+    (2, 7),
+    (3, 8),
+    (4, 26),
+    (4, 8),
+    (6, 7),
+    (8, 20),
+    (10, 20),
+    (11, 8),
+    (12, 7),
+    (13, 20),
+    (15, 29),
+    (14, 20),
+)
+
+
+def parse_targets(text: str) -> list[tuple[int, int]]:
+    """ "2:7,3:8" → [(2, 7), (3, 8)]."""
+    targets = []
+    for item in text.split(","):
+        item = item.strip()
+        if not item:
+            continue
+        try:
+            scene, obj = item.split(":")
+            targets.append((int(scene), int(obj)))
+        except ValueError:
+            raise InputError(
+                f"targets must look like SCENE:OBJ,SCENE:OBJ (e.g. 2:7,3:8). Got {item!r}"
+            ) from None
+    return targets
+
+
+@dataclass(frozen=True)
+class ImageTask:
+    scene_id: int
+    im_id: int
+    obj_ids: tuple[int, ...]
+
+
+def image_tasks(
+    dataset: BopDataset, targets: list[tuple[int, int]], max_images: int | None
+) -> list[ImageTask]:
+    """Images to process: per target, those showing the object (evenly subsampled to
+    ``max_images``); targets of one scene share their images."""
+    wanted: dict[tuple[int, int], set[int]] = defaultdict(set)
+    for scene_id, obj_id in targets:
+        if scene_id not in dataset.scene_ids:
+            raise InputError(
+                f"{dataset.split_dir}: no scene {scene_id} (scenes: {dataset.scene_ids[:20]}...)"
+            )
+        showing = [r.im_id for r in dataset.images(scene_id) if any(g.obj_id == obj_id for g in r.gts)]
+        if not showing:
+            raise InputError(f"{dataset.scene_dir(scene_id)}: object {obj_id} appears in no image")
+        if max_images and len(showing) > max_images:
+            showing = [showing[int(i)] for i in np.linspace(0, len(showing) - 1, max_images).round()]
+        for im_id in showing:
+            wanted[(scene_id, im_id)].add(obj_id)
+    return [ImageTask(s, i, tuple(sorted(objs))) for (s, i), objs in sorted(wanted.items())]
+
+
+def evaluated_images(tasks: list[ImageTask]) -> dict[int, list[int]]:
+    images: dict[int, list[int]] = defaultdict(list)
+    for task in tasks:
+        images[task.scene_id].append(task.im_id)
+    return dict(images)
+
+
+def read_progress(path: Path) -> dict[tuple[int, int], dict]:
+    done = {}
+    if path.exists():
+        for line in path.read_text().splitlines():
+            try:
+                entry = json.loads(line)
+            except json.JSONDecodeError:
+                continue  # the line a stopped run was writing
+            done[(entry["scene_id"], entry["im_id"])] = entry
+    return done
+
+
+def estimates_of(entries: list[dict]) -> list[Estimate]:
+    out = []
+    for entry in entries:
+        for e in entry["estimates"]:
+            pose = Pose(nearest_rotation(np.array(e["R"]).reshape(3, 3)), np.array(e["t"]))
+            out.append(
+                Estimate(entry["scene_id"], entry["im_id"], e["obj_id"], e["score"], pose, entry["time"])
+            )
+    return out
+
+
+_STATE: dict = {}
+
+
+def _init_worker(
+    root: str, split: str, checkpoint: str | None, obj_ids: tuple[int, ...], device: str
+) -> None:
+    import warnings
+
+    import torch
+
+    from cornet.detector.infer import Detector
+    from cornet.pipeline import Target
+
+    warnings.simplefilter("ignore")
+    torch.set_num_threads(1)  # one core per worker
+    dataset = BopDataset(root, split)
+    _STATE["dataset"] = dataset
+    _STATE["detector"] = Detector(checkpoint, device)
+    _STATE["targets"] = {i: Target.from_model(i, dataset.model(i)) for i in obj_ids}
+
+
+def _run_task(task: ImageTask) -> dict:
+    from cornet.pipeline import run_image
+
+    record = _STATE["dataset"].image(task.scene_id, task.im_id)
+    image = record.rgb()
+    targets = [_STATE["targets"][i] for i in task.obj_ids]
+    result = run_image(image, record.camera, targets, _STATE["detector"])
+    estimates = [
+        {
+            "obj_id": obj_id,
+            "score": round(h.confidence, 6),
+            "inliers": h.inliers,
+            "R": h.pose.R.ravel().round(8).tolist(),
+            "t": h.pose.t.round(4).tolist(),
+        }
+        for obj_id, hypotheses in result.poses.items()
+        for h in hypotheses
+    ]
+    return {
+        "scene_id": task.scene_id,
+        "im_id": task.im_id,
+        "time": round(result.seconds, 4),
+        "detection_seconds": round(result.detection_seconds, 4),
+        "pose_seconds": {str(k): round(v, 4) for k, v in result.pose_seconds.items()},
+        "detections": len(result.detections),
+        "estimates": estimates,
+    }
+
+
+def run_evaluation(
+    dataset: BopDataset,
+    tasks: list[ImageTask],
+    out: Path,
+    checkpoint: str | None = None,
+    workers: int = 2,
+    device: str = "cpu",
+    progress: bool = True,
+) -> list[dict]:
+    """Process every task not yet in OUT/estimates.jsonl; returns all entries of the tasks."""
+    out.mkdir(parents=True, exist_ok=True)
+    log = out / "estimates.jsonl"
+    done = read_progress(log)
+    pending = [t for t in tasks if (t.scene_id, t.im_id) not in done]
+    obj_ids = tuple(sorted({o for t in tasks for o in t.obj_ids}))
+    init = (str(dataset.root), dataset.split, checkpoint, obj_ids, device)
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(
+            total=len(tasks), initial=len(tasks) - len(pending), unit="img", desc="eval", smoothing=0.05
+        )
+    with log.open("a") as stream:
+
+        def record(entry: dict) -> None:
+            stream.write(json.dumps(entry) + "\n")
+            stream.flush()
+            os.fsync(stream.fileno())
+            done[(entry["scene_id"], entry["im_id"])] = entry
+            if bar:
+                bar.update(1)
+
+        if pending and workers <= 1:
+            _init_worker(*init)
+            for task in pending:
+                record(_run_task(task))
+        elif pending:
+            context = multiprocessing.get_context("spawn")
+            with context.Pool(workers, initializer=_init_worker, initargs=init) as pool:
+                for entry in pool.imap_unordered(_run_task, pending):
+                    record(entry)
+    if bar:
+        bar.close()
+    return [done[(t.scene_id, t.im_id)] for t in tasks]

@@ -1,0 +1,81 @@
+"""The whole path for one image: corners detected once, then poses for each target object.
+
+``run_image`` is a pure function of (image, camera, targets, detector weights) → poses, so
+evaluation maps it over images in a process pool (or a cluster engine) unchanged.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from cornet.corners import Corners, extract_corners
+from cornet.detector.infer import Detections, Detector
+from cornet.errors import CornetError
+from cornet.geometry import Camera
+from cornet.mesh import CadModel
+from cornet.pose import PoseHypothesis, PoseSettings, StageTimes, estimate_poses
+
+
+@dataclass(frozen=True)
+class Target:
+    """An object to find: its id, CAD model and 3D corners."""
+
+    obj_id: int
+    model: CadModel
+    corners: Corners
+
+    @staticmethod
+    def from_model(obj_id: int, model: CadModel) -> Target:
+        return Target(obj_id, model, extract_corners(model))
+
+
+@dataclass
+class ImageResult:
+    detections: Detections
+    poses: dict[int, list[PoseHypothesis]]
+    detection_seconds: float
+    pose_seconds: dict[int, float] = field(default_factory=dict)
+    stages: dict[int, StageTimes] = field(default_factory=dict)
+
+    @property
+    def seconds(self) -> float:
+        return self.detection_seconds + sum(self.pose_seconds.values())
+
+
+def run_image(
+    image: np.ndarray,
+    camera: Camera,
+    targets: list[Target],
+    detector: Detector | None = None,
+    detections: Detections | None = None,
+    settings: PoseSettings | None = None,
+    max_detections: int = 60,
+) -> ImageResult:
+    """Detect corners (unless ``detections`` are given) and estimate each target's poses."""
+    camera.check_image(image)
+    start = time.perf_counter()
+    if detections is None:
+        if detector is None:
+            raise CornetError("run_image needs a detector or detections")
+        detections = detector.detect(image)
+    detection_seconds = time.perf_counter() - start
+    if settings is None:
+        settings = PoseSettings(spacing=detector.spacing if detector else PoseSettings().spacing)
+    chosen = Detections(
+        detections.boxes[:max_detections],
+        detections.scores[:max_detections],
+        detections.points[:max_detections],
+    )
+    result = ImageResult(chosen, {}, detection_seconds)
+    for target in targets:
+        stages = StageTimes()
+        start = time.perf_counter()
+        result.poses[target.obj_id] = estimate_poses(
+            target.model, target.corners, chosen.points, image, camera, settings, stages
+        )
+        result.pose_seconds[target.obj_id] = time.perf_counter() - start
+        result.stages[target.obj_id] = stages
+    return result

@@ -1,0 +1,145 @@
+"""Evaluation: metrics with known answers, the BOP reader and results CSV, reports."""
+
+from __future__ import annotations
+
+import math
+import shutil
+
+import numpy as np
+import pytest
+
+from cornet.assets import TLESS_MODELS
+from cornet.data.bop import BopDataset
+from cornet.eval.bop_results import Estimate, read_results, write_results
+from cornet.eval.metrics import add, adi, mask_iou, mspd, mssd, vsd
+from cornet.eval.report import target_rows, write_report
+from cornet.eval.score import average_recalls, score_estimates
+from cornet.geometry import Pose, axis_angle_to_matrix
+from cornet.io import InputError
+from cornet.mesh import box_mesh
+from cornet.synth.dataset import SynthJob, synthesize
+from cornet.synth.scene import SceneSettings
+
+PTS = box_mesh((60, 40, 20)).sample_points(3000, seed=1)
+I3, ZERO = np.eye(3), np.zeros(3)
+
+
+def test_identity_pose_has_zero_add():
+    assert add(I3, ZERO, I3, ZERO, PTS) == 0.0
+
+
+def test_translation_by_d_gives_add_d():
+    assert add(I3, np.array([3.0, 4.0, 0.0]), I3, ZERO, PTS) == pytest.approx(5.0)
+
+
+def test_half_turn_of_a_symmetric_object_has_zero_adi_and_positive_add():
+    R = axis_angle_to_matrix(np.array([0.0, 0.0, 1.0]), math.pi)  # the box maps onto itself
+    dense = box_mesh((60, 40, 20)).sample_points(20000, seed=2)
+    assert adi(R, ZERO, I3, ZERO, dense) < 0.6  # nearest neighbours of samples: near 0, not exactly
+    assert add(R, ZERO, I3, ZERO, dense) > 20.0
+
+
+def test_mssd_and_mspd_on_hand_made_cases():
+    points = np.array([[10.0, 0, 0], [-10.0, 0, 0], [0, 5.0, 0]])
+    t = np.array([0.0, 0.0, 1000.0])
+    half_turn = axis_angle_to_matrix([0, 0, 1.0], math.pi)
+    symmetry = np.eye(4)
+    symmetry[:3, :3] = half_turn
+    assert mssd(I3, t, I3, t, points, []) == 0.0
+    # Turned by 180° about z, the x points swap (20 mm apart) and the y point moves 10 mm ...
+    assert mssd(half_turn, t, I3, t, points, []) == pytest.approx(20.0)
+    # ... but if that half turn is a symmetry of the model, the estimate is exact.
+    assert mssd(half_turn, t, I3, t, points, [symmetry]) == pytest.approx(0.0, abs=1e-9)
+    K = np.array([[1000.0, 0, 320], [0, 1000.0, 240], [0, 0, 1]])
+    # 2 mm sideways at 1 m is 2 px at f = 1000 px.
+    assert mspd(I3, t + [2.0, 0, 0], I3, t, K, points, []) == pytest.approx(2.0)
+
+
+def test_identical_silhouettes_have_iou_one():
+    mask = np.zeros((10, 10), bool)
+    mask[2:6, 3:8] = True
+    assert mask_iou(mask, mask) == 1.0
+    assert mask_iou(mask, np.roll(mask, 2, axis=1)) == pytest.approx(12 / 28)
+
+
+def test_vsd_is_zero_for_equal_depths_and_one_when_far():
+    depth = np.full((8, 8), 500.0, np.float32)
+    visible = np.ones((8, 8), bool)
+    assert np.allclose(vsd(depth, depth, depth, visible, 15.0, [5.0]), 0.0)
+    assert np.allclose(vsd(depth + 30, depth, depth, visible, 15.0, [5.0]), 1.0)
+
+
+@pytest.fixture(scope="module")
+def test_set(tmp_path_factory):
+    out = tmp_path_factory.mktemp("eval") / "tless_like"
+    settings = SceneSettings(
+        objects=(26,), distractors=(19,), instances=(1, 1), distractor_instances=(1, 1),
+        primitives=(0, 0), occlusion="none", label_corners=False,
+    )  # fmt: skip
+    job = SynthJob(settings, images=4, seed=5, images_per_scene=4, split="test_primesense")
+    synthesize(out, job, TLESS_MODELS, workers=1, progress=False)
+    return BopDataset(out, "test_primesense")
+
+
+def test_synthetic_test_set_reads_as_a_bop_dataset(test_set):
+    assert test_set.scene_ids == [0]
+    assert test_set.object_ids == [19, 26]
+    records = test_set.images(0)
+    assert len(records) == 4
+    assert {g.obj_id for r in records for g in r.gts} == {19, 26}
+    assert all(g.visib_fract is not None and g.bbox_visib is not None for r in records for g in r.gts)
+    assert test_set.models_info[26].diameter == pytest.approx(test_set.model(26).diameter)
+
+
+def test_written_and_scored_csv_gives_the_expected_recall(test_set, tmp_path):
+    diameter = test_set.models_info[26].diameter
+    estimates = []
+    for record in test_set.images(0):
+        gt = next(g for g in record.gts if g.obj_id == 26)
+        shift = 0.0 if record.im_id < 2 else 0.17 * diameter  # two exact, two off by 17%
+        estimates.append(Estimate(0, record.im_id, 26, 0.9, Pose(gt.pose.R, gt.pose.t + [shift, 0, 0]), 0.5))
+    path = write_results(tmp_path / "method_tless-test.csv", estimates)
+    back = read_results(path)
+    assert len(back) == 4 and np.allclose(back[2].pose.t, estimates[2].pose.t, atol=1e-4)
+    results = score_estimates(test_set, back, [(0, 26)], min_visib=0.0)
+    assert len(results) == 4
+    (row,) = target_rows(results, [(0, 26)])
+    assert row.ad_all == (50.0, 100.0, 100.0)  # the shifted two: wrong at 10%, right at 20% and 30%
+    # MSSD of a pure shift is the shift: the shifted two pass 7 of the 10 thresholds 0.05..0.5 (0.2 on).
+    assert average_recalls(results)["ar_mssd"] == pytest.approx(0.5 * 1.0 + 0.5 * 0.7)
+    markdown = write_report(tmp_path, results, [(0, 26)], "test")
+    assert "| 00: 26 |" in markdown and (tmp_path / "recall.png").stat().st_size > 1000
+
+
+def test_missing_estimates_count_as_misses(test_set):
+    results = score_estimates(test_set, [], [(0, 26)], min_visib=0.0)
+    assert len(results) == 4 and not any(r.found for r in results)
+    assert average_recalls(results)["ar"] == 0.0
+
+
+def test_folder_that_is_not_a_bop_dataset_is_refused(tmp_path):
+    with pytest.raises(InputError, match="no such dataset folder"):
+        BopDataset(tmp_path / "absent")
+    (tmp_path / "test_primesense").mkdir()
+    with pytest.raises(InputError, match="no models folder"):
+        BopDataset(tmp_path, "test_primesense")
+    with pytest.raises(InputError, match="no split folder 'test'"):
+        BopDataset(tmp_path, "test")
+
+
+def test_scene_missing_a_file_is_refused(test_set, tmp_path):
+    copy = tmp_path / "copy"
+    shutil.copytree(test_set.root, copy)
+    (copy / "test_primesense" / "000000" / "scene_gt.json").unlink()
+    with pytest.raises(InputError, match=r"missing scene_gt\.json"):
+        BopDataset(copy, "test_primesense").images(0)
+
+
+def test_bad_results_csv_is_refused(tmp_path):
+    path = tmp_path / "bad.csv"
+    path.write_text("a,b,c\n1,2,3\n")
+    with pytest.raises(InputError, match="not a BOP results CSV"):
+        read_results(path)
+    path.write_text("scene_id,im_id,obj_id,score,R,t,time\n1,2,3,0.5,1 0 0,0 0 0,0.1\n")
+    with pytest.raises(InputError, match="line 2"):
+        read_results(path)
