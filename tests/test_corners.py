@@ -39,9 +39,7 @@ def test_box_has_eight_convex_corners_with_frames_along_its_edges():
     corners = extract_corners(box)
     assert len(corners) == 8
     assert corners.convex.all()
-    expected = {
-        (5 + sx * 20, -3 + sy * 15, 2 + sz * 10) for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)
-    }
+    expected = {(5 + sx * 20, -3 + sy * 15, 2 + sz * 10) for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)}
     assert {tuple(np.round(p, 6)) for p in corners.apex} == expected
     _assert_axis_aligned_frames(corners, np.array([5.0, -3.0, 2.0]))
     assert np.allclose(corners.edge_length.min(axis=1), 20.0)
@@ -55,9 +53,7 @@ def test_l_block_has_ten_convex_and_two_concave_corners_in_place():
     convex = {tuple(np.round(p[:2], 6)) for p in corners.apex[corners.convex]}
     assert convex == {(0.0, 0.0), (60.0, 0.0), (60.0, 20.0), (20.0, 50.0), (0.0, 50.0)}
     # At the reflex vertex, the vertical edge is the concave one.
-    for axes, edge_convex in zip(
-        corners.axes[~corners.convex], corners.edge_convex[~corners.convex], strict=True
-    ):
+    for axes, edge_convex in zip(corners.axes[~corners.convex], corners.edge_convex[~corners.convex], strict=True):
         vertical = int(np.argmax(np.abs(axes[:, 2])))
         assert not edge_convex[vertical]
         assert edge_convex[[k for k in range(3) if k != vertical]].all()
@@ -146,9 +142,7 @@ def test_bundled_tless_training_and_new_objects_have_a_plausible_number_of_corne
     _assert_near_box(corners, tless_models[obj_id])
 
 
-@pytest.mark.skipif(
-    not TLESS_ALL.is_dir(), reason="the 30 T-LESS models of ../shared are not on this machine"
-)
+@pytest.mark.skipif(not TLESS_ALL.is_dir(), reason="the 30 T-LESS models of ../shared are not on this machine")
 def test_every_tless_model_gives_corners_inside_its_box():
     from cornet.mesh import MeshWarning, load_mesh
 

@@ -19,9 +19,7 @@ TINY = DetectorConfig(fpn_channels=32, head_hidden=128, point_hidden=64, anchor_
 @pytest.fixture(scope="module")
 def tiny_dataset(tmp_path_factory):
     out = tmp_path_factory.mktemp("detector") / "data"
-    job = SynthJob(
-        SceneSettings(objects=(19, 25, 27), instances=(3, 4), primitives=(0, 0)), images=4, seed=11
-    )
+    job = SynthJob(SceneSettings(objects=(19, 25, 27), instances=(3, 4), primitives=(0, 0)), images=4, seed=11)
     synthesize(out, job, TLESS_MODELS, workers=1, progress=False)
     return out
 
@@ -38,9 +36,7 @@ def test_control_point_codes_decode_to_the_same_image_points():
     assert torch.allclose(decode_points(codes, boxes), points, atol=1e-9)
     # The box's own corners encode to ±0.5.
     corners = torch.stack([boxes[:, :2], boxes[:, 2:]], dim=1).repeat(1, 4, 1)[:, :7]
-    assert torch.allclose(
-        encode_points(corners, boxes).abs(), torch.full((20, 7, 2), 0.5, dtype=torch.float64)
-    )
+    assert torch.allclose(encode_points(corners, boxes).abs(), torch.full((20, 7, 2), 0.5, dtype=torch.float64))
 
 
 def test_losses_are_finite_and_fall_when_overfitting_one_image(tiny_dataset):

@@ -61,9 +61,7 @@ def _outliers(rng, count: int) -> np.ndarray:
 
 
 def _random_pose(rng) -> Pose:
-    return Pose(
-        random_rotation(rng), np.array([rng.uniform(-60, 60), rng.uniform(-40, 40), rng.uniform(650, 850)])
-    )
+    return Pose(random_rotation(rng), np.array([rng.uniform(-60, 60), rng.uniform(-40, 40), rng.uniform(650, 850)]))
 
 
 @pytest.mark.parametrize("obj_id", [7, 8, 20, 26, 29])

@@ -132,3 +132,12 @@ def test_bad_cameras_and_rotations_are_refused_before_rendering():
         Camera(K, 320, 0)
     with pytest.raises(GeometryError):
         Pose(np.ones((3, 3)), np.zeros(3))
+
+
+def test_torch_can_be_imported_after_the_gl_context():
+    import subprocess
+    import sys
+
+    code = "from cornet.render import get_renderer; get_renderer(); import torchvision.models.detection; print('ok')"
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0 and "ok" in done.stdout, done.stderr[-2000:]

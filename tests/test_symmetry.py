@@ -14,8 +14,7 @@ from cornet.symmetry import find_symmetries
 
 def _angles_deg(symmetries) -> list[int]:
     return sorted(
-        round(math.degrees(math.acos(np.clip((np.trace(T[:3, :3]) - 1) / 2, -1, 1))))
-        for T in symmetries.discrete
+        round(math.degrees(math.acos(np.clip((np.trace(T[:3, :3]) - 1) / 2, -1, 1)))) for T in symmetries.discrete
     )
 
 

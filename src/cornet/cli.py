@@ -234,9 +234,7 @@ def _add_synth(sub) -> None:
     )
     p.add_argument("--no-corner-labels", action="store_true", help="skip corner labels (test sets)")
     p.add_argument("--split", default="train_synth", help="split folder name (default: %(default)s)")
-    p.add_argument(
-        "--images-per-scene", type=int, default=25, help="images per scene folder (default: %(default)s)"
-    )
+    p.add_argument("--images-per-scene", type=int, default=25, help="images per scene folder (default: %(default)s)")
     p.add_argument("--seed", type=int, default=0, help="random seed (default: %(default)s)")
     p.add_argument("--workers", type=int, default=2, help="processes (default: %(default)s)")
     p.add_argument(
@@ -317,21 +315,11 @@ def _add_train(sub) -> None:
     p.add_argument("--steps", type=int, default=40000, help="total optimisation steps (default: %(default)s)")
     p.add_argument("--batch-size", type=int, default=2, help="images per step (default: %(default)s)")
     p.add_argument("--lr", type=float, default=2e-4, help="AdamW learning rate (default: %(default)s)")
-    p.add_argument(
-        "--crop", type=int, default=448, help="square training crop, pixels (default: %(default)s)"
-    )
-    p.add_argument(
-        "--seed", type=int, default=0, help="data order and augmentation seed (default: %(default)s)"
-    )
-    p.add_argument(
-        "--checkpoint-every", type=int, default=250, help="steps between checkpoints (default: %(default)s)"
-    )
-    p.add_argument(
-        "--val-every", type=int, default=2000, help="steps between validations (default: %(default)s)"
-    )
-    p.add_argument(
-        "--val-images", type=int, default=150, help="images per validation set (default: %(default)s)"
-    )
+    p.add_argument("--crop", type=int, default=448, help="square training crop, pixels (default: %(default)s)")
+    p.add_argument("--seed", type=int, default=0, help="data order and augmentation seed (default: %(default)s)")
+    p.add_argument("--checkpoint-every", type=int, default=250, help="steps between checkpoints (default: %(default)s)")
+    p.add_argument("--val-every", type=int, default=2000, help="steps between validations (default: %(default)s)")
+    p.add_argument("--val-images", type=int, default=150, help="images per validation set (default: %(default)s)")
     p.add_argument("--workers", type=int, default=1, help="data-loading processes (default: %(default)s)")
     p.add_argument("--threads", type=int, default=2, help="torch CPU threads (default: %(default)s)")
     p.add_argument(
@@ -340,9 +328,7 @@ def _add_train(sub) -> None:
         choices=["efficientnet_lite0", "resnet50"],
         help="efficientnet_lite0 (ImageNet weights bundled) or resnet50 (from scratch; for a GPU)",
     )
-    p.add_argument(
-        "--eval-only", action="store_true", help="evaluate --checkpoint on the --val sets and stop"
-    )
+    p.add_argument("--eval-only", action="store_true", help="evaluate --checkpoint on the --val sets and stop")
     p.add_argument("--checkpoint", help="checkpoint for --eval-only (default: the shipped detector)")
     p.set_defaults(run=_run_train)
 
@@ -364,9 +350,7 @@ def _run_train(args) -> int:
         for path in args.val:
             samples, spacing = read_corner_samples(path)
             if spacing != payload["spacing"]:
-                raise CornetError(
-                    f"{path}: spacing {spacing} mm, the checkpoint's is {payload['spacing']} mm"
-                )
+                raise CornetError(f"{path}: spacing {spacing} mm, the checkpoint's is {payload['spacing']} mm")
             f = evaluate(model, samples, args.device, args.val_images)
             print(
                 f"| {Path(path).name} | {int(f['corners'])} | {f['ap50']:.3f} | {f['recall']:.3f} | "
@@ -461,9 +445,7 @@ def _add_estimate(sub) -> None:
     p.add_argument("--checkpoint", help="detector checkpoint (default: the shipped one)")
     p.add_argument("--out", default="poses.json", help="JSON output (default: %(default)s)")
     p.add_argument("--overlay", help="overlay PNG")
-    p.add_argument(
-        "--max-poses", type=int, default=5, help="poses to keep, best first (default: %(default)s)"
-    )
+    p.add_argument("--max-poses", type=int, default=5, help="poses to keep, best first (default: %(default)s)")
     p.add_argument("--scale", type=float, help="factor from the model file's unit to mm")
     p.add_argument("--device", default="cpu", help="cpu or cuda (default: %(default)s)")
     p.set_defaults(run=_run_estimate)
@@ -529,9 +511,7 @@ def _run_estimate(args) -> int:
 
         canvas = draw_detections(image, result.detections)
         for rank, hypothesis in enumerate(poses):
-            draw_pose(
-                canvas, model, hypothesis.pose, camera, ESTIMATE_COLOR if rank == 0 else (120, 160, 255)
-            )
+            draw_pose(canvas, model, hypothesis.pose, camera, ESTIMATE_COLOR if rank == 0 else (120, 160, 255))
         if poses:
             label(canvas, f"best: score {poses[0].score:.2f}, {poses[0].inliers} corners", (8, 20))
         write_image(args.overlay, canvas)
@@ -565,9 +545,7 @@ def _add_eval(sub) -> None:
     p.add_argument("--max-images", type=int, help="at most this many images per target, evenly spaced")
     p.add_argument("--workers", type=int, default=2, help="processes (default: %(default)s)")
     p.add_argument("--overlays", type=int, default=3, help="overlay images per target (default: %(default)s)")
-    p.add_argument(
-        "--min-visib", type=float, default=0.1, help="skip instances less visible (default: %(default)s)"
-    )
+    p.add_argument("--min-visib", type=float, default=0.1, help="skip instances less visible (default: %(default)s)")
     p.add_argument("--device", default="cpu", help="cpu or cuda (default: %(default)s)")
     p.set_defaults(run=_run_eval)
 
@@ -592,11 +570,7 @@ def _run_eval(args) -> int:
     dataset = BopDataset(args.dataset, args.split)
     if args.results:
         estimates = read_results(args.results)
-        targets = (
-            parse_targets(args.targets)
-            if args.targets
-            else sorted({(e.scene_id, e.obj_id) for e in estimates})
-        )
+        targets = parse_targets(args.targets) if args.targets else sorted({(e.scene_id, e.obj_id) for e in estimates})
         images = None
         title = f"{Path(args.results).name} on {dataset.root.name}/{args.split}"
     else:
@@ -648,29 +622,27 @@ def _write_overlays(folder: Path, dataset, estimates, results, targets, per_targ
 def _add_demo(sub) -> None:
     p = sub.add_parser(
         "demo",
-        help="run cornet on a built-in example and write its pictures",
-        description="Extract the corners of a bundled T-LESS model and draw them.",
+        help="run the whole pipeline on a built-in synthetic scene and report errors",
+        description=(
+            "Make a synthetic scene of T-LESS objects 7, 8, 20, 26, 29 (never used in training) "
+            "among training objects and clutter, detect corners with the shipped detector, "
+            "estimate each object's pose, and write scene.png, overlay.png (ground truth green, "
+            "estimate blue, detected corners) and poses.json; print each object's AD{D|I} error, "
+            "detection IoU and time."
+        ),
     )
     p.add_argument("--out", default="out/demo", help="output folder (default: %(default)s)")
-    p.add_argument("--object", type=int, default=6, help="bundled T-LESS object id (default: 6)")
+    p.add_argument("--seed", type=int, default=3, help="scene seed (default: %(default)s)")
+    p.add_argument("--scale", type=float, default=1.0, help="image scale, 1 = T-LESS 720x540 (default: %(default)s)")
+    p.add_argument("--checkpoint", help="detector checkpoint (default: the shipped one)")
     p.set_defaults(run=_run_demo)
 
 
 def _run_demo(args) -> int:
-    from cornet.assets import tless_model_path
+    from cornet.demo import run_demo
 
-    out = Path(args.out)
-    corners_args = argparse.Namespace(
-        model=str(tless_model_path(args.object)),
-        out=str(out / "corners.json"),
-        image=str(out / "corners.png"),
-        spacing=DEFAULT_SPACING_MM,
-        feature_angle=30.0,
-        merge_radius=None,
-        min_edge=None,
-        scale=None,
-    )
-    return _run_corners(corners_args)
+    run_demo(args.out, seed=args.seed, image_scale=args.scale, checkpoint=args.checkpoint)
+    return 0
 
 
 # -- entry point ----------------------------------------------------------------------------

@@ -111,13 +111,10 @@ def control_points(apex: np.ndarray, axes: np.ndarray, spacing: float) -> np.nda
     axes = np.asarray(axes, dtype=np.float64)
     if apex.shape[-1:] != (3,) or axes.shape[-2:] != (3, 3) or apex.shape[:-1] != axes.shape[:-2]:
         raise ValueError(
-            f"apex must be (*, 3) and axes (*, 3, 3) with the same batch shape. "
-            f"Got {apex.shape} and {axes.shape}"
+            f"apex must be (*, 3) and axes (*, 3, 3) with the same batch shape. Got {apex.shape} and {axes.shape}"
         )
     offsets = spacing * axes
-    return np.concatenate(
-        [apex[..., None, :], apex[..., None, :] + offsets, apex[..., None, :] - offsets], axis=-2
-    )
+    return np.concatenate([apex[..., None, :], apex[..., None, :] + offsets, apex[..., None, :] - offsets], axis=-2)
 
 
 def permute(points: np.ndarray, sigma: np.ndarray) -> np.ndarray:
@@ -221,9 +218,7 @@ def _planar_regions(
 def _narrower_width(model: CadModel, faces: np.ndarray, normal: np.ndarray) -> float:
     """The smaller in-plane width of a set of faces: √12 σ, exact for a rectangle."""
     triangles = model.vertices[model.faces[faces]]
-    areas = 0.5 * np.linalg.norm(
-        np.cross(triangles[:, 1] - triangles[:, 0], triangles[:, 2] - triangles[:, 0]), axis=1
-    )
+    areas = 0.5 * np.linalg.norm(np.cross(triangles[:, 1] - triangles[:, 0], triangles[:, 2] - triangles[:, 0]), axis=1)
     total = max(areas.sum(), 1e-12)
     centroid = (areas[:, None] * triangles.mean(axis=1)).sum(0) / total
     local = triangles - centroid
@@ -372,8 +367,7 @@ def _drop_duplicates(corners: Corners, radius: float) -> Corners:
     keep: list[int] = []
     for i in range(len(corners)):
         duplicate = any(
-            np.linalg.norm(corners.apex[i] - corners.apex[j]) < radius
-            and corners.convex[i] == corners.convex[j]
+            np.linalg.norm(corners.apex[i] - corners.apex[j]) < radius and corners.convex[i] == corners.convex[j]
             for j in keep
         )
         if not duplicate:

@@ -114,9 +114,7 @@ def draw_contour(image: np.ndarray, mask: np.ndarray, color, thickness: int = 1)
     return image
 
 
-def draw_control_points(
-    image: np.ndarray, points: np.ndarray, box: np.ndarray | None = None, thickness: int = 1
-):
+def draw_control_points(image: np.ndarray, points: np.ndarray, box: np.ndarray | None = None, thickness: int = 1):
     """Draw one corner's 7 control points (7, 2): apex dot, axes ±a_k in red/green/blue."""
     apex = _point(points[0])
     for k in range(3):

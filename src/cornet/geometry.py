@@ -143,9 +143,7 @@ def is_rotation(R: np.ndarray, tol: float = 1e-6) -> bool:
     """Whether ``R`` (3, 3) is orthonormal with determinant +1, within ``tol``."""
     R = np.asarray(R, dtype=np.float64)
     return (
-        R.shape == (3, 3)
-        and bool(np.abs(R.T @ R - np.eye(3)).max() < tol)
-        and bool(abs(np.linalg.det(R) - 1.0) < tol)
+        R.shape == (3, 3) and bool(np.abs(R.T @ R - np.eye(3)).max() < tol) and bool(abs(np.linalg.det(R) - 1.0) < tol)
     )
 
 

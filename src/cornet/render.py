@@ -244,6 +244,7 @@ class Renderer:
     """Renders meshes at poses. Use :func:`get_renderer` for the per-process instance."""
 
     def __init__(self) -> None:
+        _load_triton_first()
         try:
             import moderngl
 
@@ -525,6 +526,18 @@ class Renderer:
             depth[start : start + n] = tiles[..., 3]
             normals[start : start + n] = tiles[..., :3]
         return depth, normals
+
+
+def _load_triton_first() -> None:
+    """Load triton's LLVM before Mesa's: llvmpipe's LLVM and triton's clash, and the process
+    crashes when triton (imported by torch's compiler stack) loads after an EGL context."""
+    import importlib.util
+
+    try:
+        if importlib.util.find_spec("triton") is not None:
+            importlib.import_module("triton._C.libtriton")
+    except Exception:  # a broken triton only matters to torch.compile, never used here
+        pass
 
 
 def _screen_rect(model: CadModel, pose: Pose, camera: Camera) -> tuple[int, int, int, int] | None:

@@ -41,8 +41,7 @@ class Symmetries:
             out["symmetries_discrete"] = [np.round(T, 8).ravel().tolist() for T in self.discrete]
         if self.continuous:
             out["symmetries_continuous"] = [
-                {"axis": np.round(a, 8).tolist(), "offset": np.round(o, 6).tolist()}
-                for a, o in self.continuous
+                {"axis": np.round(a, 8).tolist(), "offset": np.round(o, 6).tolist()} for a, o in self.continuous
             ]
         return out
 
@@ -74,8 +73,7 @@ def _candidate_axes(moments: np.ndarray, equal: float = 0.03) -> np.ndarray:
     values, vectors = np.linalg.eigh(moments)
     axes = [vectors[:, k] for k in range(3)]
     close = [
-        abs(values[a] - values[b]) <= equal * max(values[a], values[b], 1e-12)
-        for a, b in ((0, 1), (1, 2), (0, 2))
+        abs(values[a] - values[b]) <= equal * max(values[a], values[b], 1e-12) for a, b in ((0, 1), (1, 2), (0, 2))
     ]
     if all(close):
         axes.extend(_fibonacci_sphere(600))
@@ -134,9 +132,7 @@ def _near(axis: np.ndarray, axes: list[np.ndarray], degrees: float) -> bool:
     return any(abs(float(axis @ a)) > math.cos(math.radians(degrees)) for a in axes)
 
 
-def find_symmetries(
-    model: CadModel, tolerance: float = 0.01, samples: int = 4000, seed: int = 0
-) -> Symmetries:
+def find_symmetries(model: CadModel, tolerance: float = 0.01, samples: int = 4000, seed: int = 0) -> Symmetries:
     """The rotational symmetries of ``model``.
 
     Args:

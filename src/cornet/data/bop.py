@@ -43,8 +43,7 @@ def model_info_to_bop(info: ModelInfo) -> dict:
         entry["symmetries_discrete"] = [np.asarray(T).ravel().tolist() for T in info.symmetries_discrete]
     if info.symmetries_continuous:
         entry["symmetries_continuous"] = [
-            {"axis": np.asarray(a).tolist(), "offset": np.asarray(o).tolist()}
-            for a, o in info.symmetries_continuous
+            {"axis": np.asarray(a).tolist(), "offset": np.asarray(o).tolist()} for a, o in info.symmetries_continuous
         ]
     return entry
 
@@ -55,9 +54,7 @@ def model_info_from_bop(entry: dict, where: str) -> ModelInfo:
             diameter=float(entry["diameter"]),
             min_xyz=np.array([entry["min_x"], entry["min_y"], entry["min_z"]], float),
             size_xyz=np.array([entry["size_x"], entry["size_y"], entry["size_z"]], float),
-            symmetries_discrete=[
-                np.array(T, float).reshape(4, 4) for T in entry.get("symmetries_discrete", [])
-            ],
+            symmetries_discrete=[np.array(T, float).reshape(4, 4) for T in entry.get("symmetries_discrete", [])],
             symmetries_continuous=[
                 (np.array(s["axis"], float), np.array(s["offset"], float))
                 for s in entry.get("symmetries_continuous", [])
@@ -162,9 +159,7 @@ def read_camera_file(path: str | Path, width: int, height: int) -> Camera:
         else:
             K = np.array([[data["fx"], 0, data["cx"]], [0, data["fy"], data["cy"]], [0, 0, 1]], float)
     except (KeyError, ValueError, TypeError) as error:
-        raise InputError(
-            f"{path}: cannot read the intrinsics ({error}); give cam_K, K or fx/fy/cx/cy"
-        ) from None
+        raise InputError(f"{path}: cannot read the intrinsics ({error}); give cam_K, K or fx/fy/cx/cy") from None
     for key, actual in (("width", width), ("height", height)):
         if key in data and int(data[key]) != actual:
             raise InputError(f"{path}: the camera is for {key} {data[key]}, the image has {actual}")
@@ -194,9 +189,7 @@ class BopDataset:
         self.split = split
         self.split_dir = self.root / split
         if not self.split_dir.is_dir():
-            found = sorted(
-                p.name for p in self.root.iterdir() if p.is_dir() and not p.name.startswith("models")
-            )
+            found = sorted(p.name for p in self.root.iterdir() if p.is_dir() and not p.name.startswith("models"))
             raise InputError(
                 f"{self.root}: no split folder {split!r} (a BOP dataset holds split folders such "
                 f"as test_primesense/ or train_synth/; found: {', '.join(found) or 'none'})"
@@ -210,8 +203,7 @@ class BopDataset:
             if (folder / "models_info.json").exists() or any(folder.glob("obj_*.ply")):
                 return folder
         raise InputError(
-            f"{self.root}: no models folder ({', '.join(MODEL_FOLDERS)}) with models_info.json "
-            f"or obj_XXXXXX.ply files"
+            f"{self.root}: no models folder ({', '.join(MODEL_FOLDERS)}) with models_info.json or obj_XXXXXX.ply files"
         )
 
     @functools.cached_property
@@ -224,9 +216,7 @@ class BopDataset:
     @functools.cached_property
     def object_ids(self) -> list[int]:
         ids = {
-            int(m.group(1))
-            for p in self.models_dir.glob("obj_*.ply")
-            if (m := re.match(r"obj_(\d+)\.ply$", p.name))
+            int(m.group(1)) for p in self.models_dir.glob("obj_*.ply") if (m := re.match(r"obj_(\d+)\.ply$", p.name))
         }
         return sorted(ids)
 
@@ -390,10 +380,7 @@ def write_scene_image(
 
 def write_scene_json(scene_dir: Path, annotations: list[ImageAnnotation]) -> None:
     """Write scene_camera.json, scene_gt.json and scene_gt_info.json (scene_gt.json last)."""
-    cameras = {
-        str(a.im_id): {"cam_K": a.camera.K.ravel().tolist(), "depth_scale": a.depth_scale}
-        for a in annotations
-    }
+    cameras = {str(a.im_id): {"cam_K": a.camera.K.ravel().tolist(), "depth_scale": a.depth_scale} for a in annotations}
     write_json(scene_dir / "scene_camera.json", cameras)
     write_json(scene_dir / "scene_gt_info.json", {str(a.im_id): a.gt_infos for a in annotations})
     write_json(scene_dir / "scene_gt.json", {str(a.im_id): a.gts for a in annotations})

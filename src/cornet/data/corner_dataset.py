@@ -69,9 +69,9 @@ def read_corner_samples(root: str | Path, split: str = "train_synth") -> tuple[l
                 ],
                 np.float32,
             ).reshape(-1, 4)
-            points = np.array(
-                [np.reshape(c["keypoints"], (7, 3))[:, :2] for c in positives], np.float32
-            ).reshape(-1, 7, 2)
+            points = np.array([np.reshape(c["keypoints"], (7, 3))[:, :2] for c in positives], np.float32).reshape(
+                -1, 7, 2
+            )
             obj_ids = np.array([c["obj_id"] for c in positives], np.int64)
             samples.append(CornerSample(rgb, boxes, points, obj_ids))
     if not samples:

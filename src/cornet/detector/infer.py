@@ -72,9 +72,7 @@ class Detections:
 class Detector:
     """A corner detector loaded from a checkpoint (default: the one shipped with cornet)."""
 
-    def __init__(
-        self, checkpoint: str | Path | None = None, device: str = "cpu", score_threshold: float = 0.3
-    ):
+    def __init__(self, checkpoint: str | Path | None = None, device: str = "cpu", score_threshold: float = 0.3):
         path = Path(checkpoint) if checkpoint else DEFAULT_CHECKPOINT
         if device.startswith("cuda") and not torch.cuda.is_available():
             raise CornetError("--device cuda: no CUDA device is available here")

@@ -87,16 +87,12 @@ class CornerRoIHeads(RoIHeads):
         if self.training:
             if targets is None:
                 raise ValueError("training needs targets")
-            proposals, matched_idxs, labels, regression_targets = self.select_training_samples(
-                proposals, targets
-            )
+            proposals, matched_idxs, labels, regression_targets = self.select_training_samples(proposals, targets)
         box_features = self.box_head(self.box_roi_pool(features, proposals, image_shapes))
         class_logits, box_regression = self.box_predictor(box_features)
 
         if self.training:
-            loss_classifier, loss_box_reg = fastrcnn_loss(
-                class_logits, box_regression, labels, regression_targets
-            )
+            loss_classifier, loss_box_reg = fastrcnn_loss(class_logits, box_regression, labels, regression_targets)
             positive_boxes, positive_points = [], []
             for boxes, matched, label, target in zip(proposals, matched_idxs, labels, targets, strict=True):
                 positive = torch.where(label > 0)[0]
@@ -117,9 +113,7 @@ class CornerRoIHeads(RoIHeads):
             }
             return [], losses
 
-        boxes, scores, labels = self.postprocess_detections(
-            class_logits, box_regression, proposals, image_shapes
-        )
+        boxes, scores, labels = self.postprocess_detections(class_logits, box_regression, proposals, image_shapes)
         codes = self.point_head(self.point_roi_pool(features, boxes, image_shapes))
         points = decode_points(codes, torch.cat(boxes)) if len(codes) else codes
         result, start = [], 0
@@ -146,9 +140,7 @@ class _NoResizeTransform(GeneralizedRCNNTransform):
 
 def build_model(config: DetectorConfig = DetectorConfig(), pretrained_backbone: bool = True) -> FasterRCNN:
     """The corner detector: class-agnostic Faster R-CNN (corner vs background) + control points."""
-    backbone = build_backbone(
-        config.backbone, pretrained=pretrained_backbone, out_channels=config.fpn_channels
-    )
+    backbone = build_backbone(config.backbone, pretrained=pretrained_backbone, out_channels=config.fpn_channels)
     anchors = AnchorGenerator(
         sizes=tuple((s,) for s in config.anchor_sizes),
         aspect_ratios=(config.aspect_ratios,) * len(config.anchor_sizes),

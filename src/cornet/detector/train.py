@@ -197,9 +197,7 @@ def train(settings: TrainSettings, resume: bool = False, progress: bool = True) 
     settings_path = run / "train_settings.json"
     last = run / "last.pt"
     if last.exists() and not resume:
-        raise CornetError(
-            f"{run} already holds a run (last.pt): pass --resume to continue it, or choose another --out"
-        )
+        raise CornetError(f"{run} already holds a run (last.pt): pass --resume to continue it, or choose another --out")
     if resume and not last.exists():
         raise CornetError(f"{run}: nothing to resume (no last.pt)")
 
@@ -231,9 +229,7 @@ def train(settings: TrainSettings, resume: bool = False, progress: bool = True) 
     dataset = CornerTrainingSet(samples, crop=settings.crop, seed=settings.seed)
     steps_per_epoch = len(dataset) // settings.batch_size
     if steps_per_epoch == 0:
-        raise CornetError(
-            f"{settings.data}: {len(dataset)} images, fewer than one batch of {settings.batch_size}"
-        )
+        raise CornetError(f"{settings.data}: {len(dataset)} images, fewer than one batch of {settings.batch_size}")
 
     def save() -> None:
         extra = {"step": step, "optimizer": optimizer.state_dict(), "torch_rng": torch.get_rng_state()}

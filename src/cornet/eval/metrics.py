@@ -51,9 +51,7 @@ def mssd(R_est, t_est, R_gt, t_gt, pts: np.ndarray, symmetries: list[np.ndarray]
     estimated = transform(pts, R_est, t_est)
     best = np.inf
     for S in with_identity(symmetries):
-        truth = transform(
-            pts, np.asarray(R_gt) @ S[:3, :3], np.asarray(R_gt) @ S[:3, 3] + np.asarray(t_gt).reshape(3)
-        )
+        truth = transform(pts, np.asarray(R_gt) @ S[:3, :3], np.asarray(R_gt) @ S[:3, 3] + np.asarray(t_gt).reshape(3))
         best = min(best, float(np.linalg.norm(estimated - truth, axis=1).max()))
     return best
 
@@ -69,9 +67,7 @@ def mspd(R_est, t_est, R_gt, t_gt, K: np.ndarray, pts: np.ndarray, symmetries: l
     estimated = projected(R_est, t_est)
     best = np.inf
     for S in with_identity(symmetries):
-        truth = projected(
-            np.asarray(R_gt) @ S[:3, :3], np.asarray(R_gt) @ S[:3, 3] + np.asarray(t_gt).reshape(3)
-        )
+        truth = projected(np.asarray(R_gt) @ S[:3, :3], np.asarray(R_gt) @ S[:3, 3] + np.asarray(t_gt).reshape(3))
         best = min(best, float(np.linalg.norm(estimated - truth, axis=1).max()))
     return best
 

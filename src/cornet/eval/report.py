@@ -49,8 +49,7 @@ def target_rows(results: list[InstanceResult], targets: list[tuple[int, int]]) -
                 target=f"{scene_id:02d}: {obj_id}",
                 instances=len(chosen),
                 ad_detected=tuple(
-                    float(100 * np.mean(relative_detected < level)) if len(detected) else 0.0
-                    for level in LEVELS
+                    float(100 * np.mean(relative_detected < level)) if len(detected) else 0.0 for level in LEVELS
                 ),
                 detection=100.0 * len(detected) / len(chosen),
                 ad_all=tuple(float(100 * np.mean(relative < level)) for level in LEVELS),

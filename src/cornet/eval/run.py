@@ -48,9 +48,7 @@ def parse_targets(text: str) -> list[tuple[int, int]]:
             scene, obj = item.split(":")
             targets.append((int(scene), int(obj)))
         except ValueError:
-            raise InputError(
-                f"targets must look like SCENE:OBJ,SCENE:OBJ (e.g. 2:7,3:8). Got {item!r}"
-            ) from None
+            raise InputError(f"targets must look like SCENE:OBJ,SCENE:OBJ (e.g. 2:7,3:8). Got {item!r}") from None
     return targets
 
 
@@ -61,17 +59,13 @@ class ImageTask:
     obj_ids: tuple[int, ...]
 
 
-def image_tasks(
-    dataset: BopDataset, targets: list[tuple[int, int]], max_images: int | None
-) -> list[ImageTask]:
+def image_tasks(dataset: BopDataset, targets: list[tuple[int, int]], max_images: int | None) -> list[ImageTask]:
     """Images to process: per target, those showing the object (evenly subsampled to
     ``max_images``); targets of one scene share their images."""
     wanted: dict[tuple[int, int], set[int]] = defaultdict(set)
     for scene_id, obj_id in targets:
         if scene_id not in dataset.scene_ids:
-            raise InputError(
-                f"{dataset.split_dir}: no scene {scene_id} (scenes: {dataset.scene_ids[:20]}...)"
-            )
+            raise InputError(f"{dataset.split_dir}: no scene {scene_id} (scenes: {dataset.scene_ids[:20]}...)")
         showing = [r.im_id for r in dataset.images(scene_id) if any(g.obj_id == obj_id for g in r.gts)]
         if not showing:
             raise InputError(f"{dataset.scene_dir(scene_id)}: object {obj_id} appears in no image")
@@ -106,18 +100,14 @@ def estimates_of(entries: list[dict]) -> list[Estimate]:
     for entry in entries:
         for e in entry["estimates"]:
             pose = Pose(nearest_rotation(np.array(e["R"]).reshape(3, 3)), np.array(e["t"]))
-            out.append(
-                Estimate(entry["scene_id"], entry["im_id"], e["obj_id"], e["score"], pose, entry["time"])
-            )
+            out.append(Estimate(entry["scene_id"], entry["im_id"], e["obj_id"], e["score"], pose, entry["time"]))
     return out
 
 
 _STATE: dict = {}
 
 
-def _init_worker(
-    root: str, split: str, checkpoint: str | None, obj_ids: tuple[int, ...], device: str
-) -> None:
+def _init_worker(root: str, split: str, checkpoint: str | None, obj_ids: tuple[int, ...], device: str) -> None:
     import warnings
 
     import torch
@@ -182,9 +172,7 @@ def run_evaluation(
     if progress:
         from tqdm import tqdm
 
-        bar = tqdm(
-            total=len(tasks), initial=len(tasks) - len(pending), unit="img", desc="eval", smoothing=0.05
-        )
+        bar = tqdm(total=len(tasks), initial=len(tasks) - len(pending), unit="img", desc="eval", smoothing=0.05)
     with log.open("a") as stream:
 
         def record(entry: dict) -> None:

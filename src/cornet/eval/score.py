@@ -101,9 +101,7 @@ class SymmetrySource:
 
                 found = find_symmetries(self.dataset.model(obj_id))
                 info = self.dataset.model(obj_id).info()
-                info = type(info)(
-                    info.diameter, info.min_xyz, info.size_xyz, found.discrete, found.continuous
-                )
+                info = type(info)(info.diameter, info.min_xyz, info.size_xyz, found.discrete, found.continuous)
             self._cache[obj_id] = discrete_symmetries(info)
         return self._cache[obj_id]
 

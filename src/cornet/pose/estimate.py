@@ -130,9 +130,7 @@ def estimate_poses(
     times.counts["hypotheses"] = len(hypotheses)
 
     start = time.perf_counter()
-    matches = match_detections(
-        hypotheses, model_points, corners.outward, detected, camera, settings.inlier_tolerance
-    )
+    matches = match_detections(hypotheses, model_points, corners.outward, detected, camera, settings.inlier_tolerance)
     inliers = matches.inliers(settings.inlier_tolerance)
     counts = inliers.sum(axis=1)
     # Ties in inliers are broken by the mean error, so the most precise pose leads a cluster.
@@ -165,9 +163,7 @@ def estimate_poses(
         rotations.append(R)
         translations.append(t)
     refined = hypotheses.take(representatives)
-    refined = Hypotheses(
-        np.array(rotations), np.array(translations), refined.corner, refined.detection, refined.sigma
-    )
+    refined = Hypotheses(np.array(rotations), np.array(translations), refined.corner, refined.detection, refined.sigma)
     refined_matches = match_detections(
         refined, model_points, corners.outward, detected, camera, settings.inlier_tolerance
     )

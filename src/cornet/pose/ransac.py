@@ -39,9 +39,7 @@ class Hypotheses:
         return len(self.t)
 
     def take(self, index: np.ndarray) -> Hypotheses:
-        return Hypotheses(
-            self.R[index], self.t[index], self.corner[index], self.detection[index], self.sigma[index]
-        )
+        return Hypotheses(self.R[index], self.t[index], self.corner[index], self.detection[index], self.sigma[index])
 
 
 def canonical_control_points(spacing: float) -> np.ndarray:
@@ -98,9 +96,7 @@ def all_hypotheses(
             detections.append(np.full(count, j))
             sigmas.append(np.full(count, s))
     if not rotations:
-        return Hypotheses(
-            np.zeros((0, 3, 3)), np.zeros((0, 3)), np.zeros(0, int), np.zeros(0, int), np.zeros(0, int)
-        )
+        return Hypotheses(np.zeros((0, 3, 3)), np.zeros((0, 3)), np.zeros(0, int), np.zeros(0, int), np.zeros(0, int))
     return Hypotheses(
         np.concatenate(rotations),
         np.concatenate(translations),
@@ -159,9 +155,7 @@ def match_detections(
     return Matches(error, best_corner, best_sigma)
 
 
-def _match_chunk(
-    R, t, model_points, facing, detected, size, camera, tolerance, error, best_corner, best_sigma
-) -> None:
+def _match_chunk(R, t, model_points, facing, detected, size, camera, tolerance, error, best_corner, best_sigma) -> None:
     """:func:`match_detections` for a slice of hypotheses, written into slices of its outputs."""
     K = camera.K
     # Apexes first (float32, squared distances): most (hypothesis, corner) pairs are far

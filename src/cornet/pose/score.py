@@ -142,9 +142,7 @@ def score_poses(
     return scores, depth > 0, windows
 
 
-def masks_in_image(
-    masks: np.ndarray, windows: ScoreWindows, camera: Camera, factor: float = 0.25
-) -> np.ndarray:
+def masks_in_image(masks: np.ndarray, windows: ScoreWindows, camera: Camera, factor: float = 0.25) -> np.ndarray:
     """Crop masks (N, h, w) placed in the full image at ``factor`` resolution: (N, H', W')."""
     width, height = round(camera.width * factor), round(camera.height * factor)
     out = np.zeros((len(masks), height, width), bool)

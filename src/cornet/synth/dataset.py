@@ -45,7 +45,7 @@ from cornet.data.bop import (
     write_scene_json,
 )
 from cornet.errors import CornetError
-from cornet.io import InputError, read_json, write_json
+from cornet.io import InputError, read_json, write_atomic, write_json
 from cornet.mesh import CadModel, load_mesh
 from cornet.synth.labels import CornerLabels, label_corners
 from cornet.synth.scene import SceneSettings, SceneSpec, primitive_library, render_scene, sample_scene
@@ -86,9 +86,7 @@ class SynthJob:
     def from_json(data: dict) -> SynthJob:
         raw = dict(data["settings"])
         settings = SceneSettings(**{k: tuple(v) if isinstance(v, list) else v for k, v in raw.items()})
-        return SynthJob(
-            settings, int(data["images"]), int(data["seed"]), int(data["images_per_scene"]), data["split"]
-        )
+        return SynthJob(settings, int(data["images"]), int(data["seed"]), int(data["images_per_scene"]), data["split"])
 
 
 @dataclass
@@ -176,9 +174,7 @@ def _corner_records(labels: CornerLabels, gt_index: int, obj_id: int, width: int
                     round(float(x1 - x0), 2),
                     round(float(y1 - y0), 2),
                 ],
-                "keypoints": [
-                    v for x, y in labels.points[i] for v in (round(float(x), 2), round(float(y), 2), flag)
-                ],
+                "keypoints": [v for x, y in labels.points[i] for v in (round(float(x), 2), round(float(y), 2), flag)],
                 "sigma": int(labels.sigma[i]),
                 "occluded": bool(labels.occluded[i]),
                 "visible_fraction": round(float(labels.visible_fraction[i]), 3),
@@ -188,19 +184,18 @@ def _corner_records(labels: CornerLabels, gt_index: int, obj_id: int, width: int
     return records
 
 
-def write_scene(maker: SceneMaker, out: Path, scene_id: int) -> int:
-    """Make and write every image of one scene; scene_gt.json last. Returns the image count."""
+def write_scene(maker: SceneMaker, out: Path, scene_id: int, count: int | None = None) -> int:
+    """Make and write the images of one scene (``count``, default: the job's share);
+    scene_gt.json last. Returns the image count."""
     job = maker.job
     scene_dir = out / job.split / f"{scene_id:06d}"
     if scene_dir.exists():
         shutil.rmtree(scene_dir)  # an incomplete scene from a stopped run
     annotations, corner_images = [], {}
-    count = job.images_in_scene(scene_id)
+    count = job.images_in_scene(scene_id) if count is None else count
     for im_id in range(count):
         image = maker.make(scene_id, im_id)
-        write_scene_image(
-            scene_dir, im_id, image.rgb, image.depth, image.masks, image.masks_visib, DEPTH_SCALE
-        )
+        write_scene_image(scene_dir, im_id, image.rgb, image.depth, image.masks, image.masks_visib, DEPTH_SCALE)
         gts, infos, corners = [], [], []
         for gt_index, k in enumerate(image.gt_objects):
             placed = image.spec.objects[k]
@@ -250,25 +245,26 @@ def prepare_dataset(out: Path, job: SynthJob, models_dir: Path) -> None:
     if config_path.exists():
         existing = read_json(config_path)
         wanted = json.loads(json.dumps(job.to_json()))  # tuples compare as the lists stored
-        mismatched = [
-            k for k in ("seed", "images_per_scene", "split", "settings") if existing.get(k) != wanted[k]
-        ]
+        mismatched = [k for k in ("seed", "images_per_scene", "split", "settings") if existing.get(k) != wanted[k]]
         if mismatched:
             raise InputError(
                 f"{out} was made with other settings ({', '.join(mismatched)} differ): resume it with the "
                 f"same options, or choose another --out"
             )
-    ids = sorted(set(job.settings.objects) | set(job.settings.distractors))
-    infos = {}
-    for obj_id in ids:
-        source = find_model_file(models_dir, obj_id)
-        target = out / "models" / f"obj_{obj_id:06d}.ply"
-        if not target.exists():
-            target.parent.mkdir(parents=True, exist_ok=True)
-            shutil.copyfile(source, target)
-        infos[obj_id] = load_mesh(target).info()
-    write_models_info(out / "models" / "models_info.json", infos)
+    copy_models(out, sorted(set(job.settings.objects) | set(job.settings.distractors)), models_dir)
     write_json(config_path, job.to_json())
+
+
+def copy_models(out: Path, obj_ids: list[int], models_dir: Path) -> None:
+    """models/obj_XXXXXX.ply for each id and a models_info.json covering all models there."""
+    folder = out / "models"
+    for obj_id in obj_ids:
+        target = folder / f"obj_{obj_id:06d}.ply"
+        if not target.exists():
+            data = find_model_file(models_dir, obj_id).read_bytes()
+            write_atomic(target, lambda stream, data=data: stream.write(data))
+    infos = {int(p.stem[4:]): load_mesh(p).info() for p in sorted(folder.glob("obj_*.ply"))}
+    write_models_info(folder / "models_info.json", infos)
 
 
 _WORKER: SceneMaker | None = None
@@ -288,9 +284,7 @@ def _work(task: tuple[Path, int]) -> tuple[int, int]:
     return scene_id, write_scene(_WORKER, out, scene_id)
 
 
-def synthesize(
-    out: str | Path, job: SynthJob, models_dir: str | Path, workers: int = 2, progress: bool = True
-) -> int:
+def synthesize(out: str | Path, job: SynthJob, models_dir: str | Path, workers: int = 2, progress: bool = True) -> int:
     """Write (or complete) the dataset of ``job`` under ``out``; returns images written now."""
     out, models_dir = Path(out), Path(models_dir)
     if not models_dir.is_dir():
@@ -303,9 +297,7 @@ def synthesize(
     if progress:
         from tqdm import tqdm
 
-        bar = tqdm(
-            total=job.images, initial=done_before, unit="img", desc=f"synth {out.name}", smoothing=0.05
-        )
+        bar = tqdm(total=job.images, initial=done_before, unit="img", desc=f"synth {out.name}", smoothing=0.05)
     written = 0
     try:
         if workers <= 1:

@@ -47,12 +47,12 @@ class SceneSettings:
     grey_probability: float = 0.7
     spacing: float = 20.0
     label_corners: bool = True
+    each_object_once: bool = False  # every object of ``objects`` exactly once (test scenes)
+    image_scale: float = 1.0  # resize the T-LESS camera (and image) by this factor
 
     def __post_init__(self) -> None:
         if self.occlusion not in OCCLUSION_LEVELS:
-            raise ValueError(
-                f"occlusion must be one of {', '.join(OCCLUSION_LEVELS)}. Got {self.occlusion!r}"
-            )
+            raise ValueError(f"occlusion must be one of {', '.join(OCCLUSION_LEVELS)}. Got {self.occlusion!r}")
 
 
 @dataclass(frozen=True)
@@ -95,7 +95,8 @@ def sample_camera(rng: np.random.Generator, settings: SceneSettings) -> Camera:
     K[1, 1] = K[0, 0] * (TLESS_K[1, 1] / TLESS_K[0, 0]) * (1 + rng.uniform(-0.003, 0.003))
     K[0, 2] = settings.width / 2 + rng.uniform(-settings.center_jitter_px, settings.center_jitter_px)
     K[1, 2] = settings.height / 2 + rng.uniform(-settings.center_jitter_px, settings.center_jitter_px)
-    return Camera(K, settings.width, settings.height)
+    camera = Camera(K, settings.width, settings.height)
+    return camera if settings.image_scale == 1.0 else camera.scale(settings.image_scale)
 
 
 def _material(rng: np.random.Generator, settings: SceneSettings) -> Material:
@@ -123,13 +124,15 @@ def sample_scene(
     """Draw a random scene: instances on a plane (world z = 0), lights, a camera."""
     spread, overlap = OCCLUSION_LEVELS[settings.occlusion]
     wanted: list[tuple[int, CadModel, bool]] = []
-    for _ in range(int(rng.integers(settings.instances[0], settings.instances[1] + 1))):
-        obj_id = int(rng.choice(settings.objects))
+    if settings.each_object_once:
+        chosen = list(settings.objects)
+    else:
+        count = int(rng.integers(settings.instances[0], settings.instances[1] + 1))
+        chosen = [int(rng.choice(settings.objects)) for _ in range(count)]
+    for obj_id in chosen:
         wanted.append((obj_id, models[obj_id], True))
     if settings.distractors:
-        for _ in range(
-            int(rng.integers(settings.distractor_instances[0], settings.distractor_instances[1] + 1))
-        ):
+        for _ in range(int(rng.integers(settings.distractor_instances[0], settings.distractor_instances[1] + 1))):
             obj_id = int(rng.choice(settings.distractors))
             wanted.append((obj_id, models[obj_id], False))
     for _ in range(int(rng.integers(settings.primitives[0], settings.primitives[1] + 1))):
@@ -173,9 +176,7 @@ def sample_scene(
     ]
     plane = TexturedPlane(
         texture=random_texture(rng, 256),
-        pose=world_to_camera.compose(
-            Pose(axis_angle_to_matrix([0, 0, 1.0], rng.uniform(0, 2 * math.pi)), np.zeros(3))
-        ),
+        pose=world_to_camera.compose(Pose(axis_angle_to_matrix([0, 0, 1.0], rng.uniform(0, 2 * math.pi)), np.zeros(3))),
         size=(4000.0, 4000.0),
         repeat=float(rng.uniform(1.0, 8.0)),
         specular=float(rng.uniform(0.0, 0.3)),
@@ -197,6 +198,4 @@ def sample_scene(
 def render_scene(spec: SceneSpec, renderer: Renderer) -> Rendering:
     """Render a sampled scene with full silhouettes of every instance."""
     objects = [RenderObject(o.model, o.pose, o.material) for o in spec.objects]
-    return renderer.render(
-        objects, spec.camera, spec.lights, spec.ambient, plane=spec.plane, silhouettes=True
-    )
+    return renderer.render(objects, spec.camera, spec.lights, spec.ambient, plane=spec.plane, silhouettes=True)
