@@ -30,9 +30,7 @@ def _case(model, corners: Corners, rng, true_count: int, outliers: int):
     apex_cam = pose.apply(corners.apex)
     facing = np.flatnonzero(np.sum((corners.outward @ pose.R.T) * -apex_cam, axis=1) > 0)
     chosen = rng.choice(facing, size=true_count, replace=len(facing) < true_count)
-    true = project(corners.control_points(20.0)[chosen], pose, CAMERA) + rng.normal(
-        0, 0.5, (true_count, 7, 2)
-    )
+    true = project(corners.control_points(20.0)[chosen], pose, CAMERA) + rng.normal(0, 0.5, (true_count, 7, 2))
     true = np.stack([d[PERMUTATIONS[rng.integers(3)]] for d in true])
     fake = rng.uniform([40, 40], [680, 500], (outliers, 1, 2)) + rng.normal(0, 25, (outliers, 7, 2))
     return image, np.concatenate([true, fake])

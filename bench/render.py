@@ -57,8 +57,7 @@ def main() -> None:
     rng = np.random.default_rng(0)
     count = 200
     poses = [
-        Pose(pose.R @ axis_angle_to_matrix(rng.normal(size=3), 0.1), pose.t + rng.normal(0, 5, 3))
-        for _ in range(count)
+        Pose(pose.R @ axis_angle_to_matrix(rng.normal(size=3), 0.1), pose.t + rng.normal(0, 5, 3)) for _ in range(count)
     ]
     cameras = [tless.scale(0.5).crop(100, 75, 160, 120)] * count
     for label, mesh in (

@@ -17,6 +17,7 @@ from cornet.errors import CornetError
 from cornet.geometry import Camera
 from cornet.mesh import CadModel
 from cornet.pose import PoseHypothesis, PoseSettings, StageTimes, estimate_poses
+from cornet.pose.score import image_gradients
 
 
 @dataclass(frozen=True)
@@ -70,11 +71,12 @@ def run_image(
         detections.points[:max_detections],
     )
     result = ImageResult(chosen, {}, detection_seconds)
+    gradient = image_gradients(image) if targets else None
     for target in targets:
         stages = StageTimes()
         start = time.perf_counter()
         result.poses[target.obj_id] = estimate_poses(
-            target.model, target.corners, chosen.points, image, camera, settings, stages
+            target.model, target.corners, chosen.points, image, camera, settings, stages, gradient
         )
         result.pose_seconds[target.obj_id] = time.perf_counter() - start
         result.stages[target.obj_id] = stages

@@ -311,8 +311,8 @@ class Renderer:
                     ctx.renderbuffer((width, height), 4, dtype="f4"),
                     ctx.renderbuffer((width, height), 1, dtype="f4"),
                 ]
-            else:  # "geometry" and "tiles": normal and camera z
-                attachments = [ctx.renderbuffer((width, height), 4, dtype="f4")]
+            else:  # "geometry", "tiles" (f4) and "tiles_f2": normal and camera z
+                attachments = [ctx.renderbuffer((width, height), 4, dtype="f2" if kind.endswith("f2") else "f4")]
             depth = ctx.depth_renderbuffer((width, height))
             fbo = ctx.framebuffer(color_attachments=attachments, depth_attachment=depth)
             if len(self._framebuffers) > 8:  # keep memory bounded across many image sizes
@@ -476,12 +476,14 @@ class Renderer:
         return masks
 
     def render_depth_normals(
-        self, models: list[CadModel], poses: list[Pose], cameras: list[Camera]
+        self, models: list[CadModel], poses: list[Pose], cameras: list[Camera], precision: str = "f4"
     ) -> tuple[np.ndarray, np.ndarray]:
         """Render each (model, pose, camera) alone, tiled in one framebuffer: the fast path
         for scoring many pose hypotheses.
 
         All cameras must share one size (h, w), typically crops around each hypothesis.
+        ``precision`` "f2" stores half floats (depth to about 0.05% of its value): half the
+        bytes to read back, enough for silhouettes and edges.
 
         Returns:
             depth (N, h, w) float32 mm (0 where empty) and normals (N, h, w, 3) float32.
@@ -506,7 +508,9 @@ class Renderer:
         for start in range(0, count, per_pass):
             n = min(per_pass, count - start)
             rows = math.ceil(n / columns)
-            fbo = self._framebuffer("tiles", columns * width, rows * height)
+            if precision not in ("f4", "f2"):
+                raise ValueError(f"precision must be 'f4' or 'f2'. Got {precision!r}")
+            fbo = self._framebuffer("tiles" if precision == "f4" else "tiles_f2", columns * width, rows * height)
             fbo.use()
             ctx.enable(moderngl.DEPTH_TEST)
             ctx.disable(moderngl.CULL_FACE)
@@ -520,7 +524,9 @@ class Renderer:
                 self._set_pose(program, poses[i], projection_matrix(cameras[i].K, width, height))
                 mesh.geometry.render(moderngl.TRIANGLES, vertices=mesh.vertex_count)
             ctx.disable(moderngl.CULL_FACE)
-            data = np.frombuffer(fbo.read(components=4, dtype="f4"), np.float32)
+            data = np.frombuffer(
+                fbo.read(components=4, dtype=precision), np.float32 if precision == "f4" else np.float16
+            )
             tiles = data.reshape(rows, height, columns, width, 4).transpose(0, 2, 1, 3, 4)
             tiles = tiles.reshape(rows * columns, height, width, 4)[:n]
             depth[start : start + n] = tiles[..., 3]

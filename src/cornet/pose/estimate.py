@@ -40,7 +40,7 @@ class PoseSettings:
     cluster_distance: float = 0.05  # × diameter
     max_clustered: int = 3000
     max_refined: int = 96
-    max_scored: int = 48
+    max_scored: int = 32
     max_scored_single: int = 160
     nms_iou: float = 0.5
     max_results: int = 10
@@ -100,6 +100,7 @@ def estimate_poses(
     camera: Camera,
     settings: PoseSettings = PoseSettings(),
     times: StageTimes | None = None,
+    image_gradient: np.ndarray | None = None,
 ) -> list[PoseHypothesis]:
     """Poses of ``model`` in ``image``, best first.
 
@@ -111,6 +112,8 @@ def estimate_poses(
         camera: intrinsics and size of ``image``.
         settings: thresholds; ``spacing`` must be the detector's.
         times: filled with the seconds spent in each stage, if given.
+        image_gradient: ``cornet.pose.score.image_gradients(image)``, when several objects
+            are searched in one image (computed here otherwise).
     """
     if len(corners) == 0:
         raise CornetError(
@@ -192,7 +195,7 @@ def estimate_poses(
     poses = [Pose(refined.R[k], refined.t[k]) for k in candidates]
     scoring_model = model.simplified(settings.score_mesh_cell * diameter)
     scores, masks, windows = score_poses(
-        scoring_model, poses, image, camera, settings.score_crop, settings.orientation_score
+        scoring_model, poses, image, camera, settings.score_crop, settings.orientation_score, image_gradient
     )
     full_masks = masks_in_image(masks, windows, camera)
     # Rank by the image score, discounted for poses that explain fewer corners than the best:

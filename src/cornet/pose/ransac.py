@@ -160,21 +160,18 @@ def _match_chunk(R, t, model_points, facing, detected, size, camera, tolerance, 
     K = camera.K
     # Apexes first (float32, squared distances): most (hypothesis, corner) pairs are far
     # from every detection and never reach the 7-point comparison.
-    apex_cam = (np.einsum("hij,cj->hci", R, model_points[:, 0]) + t[:, None, :]).astype(np.float32)
+    apex_cam = (np.matmul(R, model_points[:, 0].T).transpose(0, 2, 1) + t[:, None, :]).astype(np.float32)
     z = np.maximum(apex_cam[..., 2], 1e-6)
     u = (K[0, 0] * apex_cam[..., 0] + K[0, 1] * apex_cam[..., 1]) / z + K[0, 2]
     v = K[1, 1] * apex_cam[..., 1] / z + K[1, 2]
     usable = apex_cam[..., 2] > 1.0
     if facing is not None:
-        outward = np.einsum("hij,cj->hci", R, facing).astype(np.float32)
-        usable &= np.einsum("hci,hci->hc", outward, -apex_cam) > 0
-    du = u[:, :, None] - detected[None, None, :, 0, 0].astype(np.float32)
-    dv = v[:, :, None] - detected[None, None, :, 0, 1].astype(np.float32)
-    radius = (2 * tolerance * size).astype(np.float32)
-    h, c, d = np.nonzero((du * du + dv * dv < radius * radius) & usable[:, :, None])
+        outward = np.matmul(R, facing.T).transpose(0, 2, 1).astype(np.float32)
+        usable &= np.sum(outward * -apex_cam, axis=2) > 0
+    h, c, d = _close_pairs(u, v, usable, detected[:, 0], 2 * tolerance * size)
     if len(h) == 0:
         return
-    points = np.einsum("pij,pkj->pki", R[h], model_points[c]) + t[h][:, None, :]  # (P, 7, 3)
+    points = np.matmul(model_points[c], R[h].transpose(0, 2, 1)) + t[h][:, None, :]  # (P, 7, 3)
     pz = np.maximum(points[..., 2], 1e-6)
     projected = np.stack(
         [
@@ -196,6 +193,48 @@ def _match_chunk(R, t, model_points, facing, detected, size, camera, tolerance, 
     error[h[first], d[first]] = relative[first]
     best_corner[h[first], d[first]] = c[first]
     best_sigma[h[first], d[first]] = sigma[first]
+
+
+def _close_pairs(
+    u: np.ndarray, v: np.ndarray, usable: np.ndarray, apexes: np.ndarray, radius: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(h, c, d) where projected apex (u, v)[h, c] is within radius[d] of detected apex d.
+
+    A grid of cells as large as the largest radius, over the detections' extent: a projected
+    apex is compared only with the detections of its own and the 8 neighbouring cells, and
+    only if those cells hold any (one lookup in a 3×3-summed count grid).
+    """
+    cell = float(radius.max())
+    origin = apexes.min(axis=0) - cell
+    columns, rows = (np.ceil((apexes.max(axis=0) + cell - origin) / cell).astype(int) + 1).tolist()
+    dx = np.floor((apexes[:, 0] - origin[0]) / cell).astype(int)
+    dy = np.floor((apexes[:, 1] - origin[1]) / cell).astype(int)
+    counts = np.zeros((columns + 2, rows + 2), int)
+    np.add.at(counts, (dx + 1, dy + 1), 1)
+    table = np.full((columns + 2, rows + 2, int(counts.max())), -1)
+    filled = np.zeros_like(counts)
+    for d in range(len(apexes)):  # D is small: tens of detections
+        table[dx[d] + 1, dy[d] + 1, filled[dx[d] + 1, dy[d] + 1]] = d
+        filled[dx[d] + 1, dy[d] + 1] += 1
+    padded = np.pad(counts, 1)
+    around = sum(
+        padded[1 + a : padded.shape[0] - 1 + a, 1 + b : padded.shape[1] - 1 + b] for a in (-1, 0, 1) for b in (-1, 0, 1)
+    )
+
+    px = np.floor((u - origin[0]) / cell)
+    py = np.floor((v - origin[1]) / cell)
+    inside = usable & (px >= 0) & (px < columns) & (py >= 0) & (py < rows)
+    hs, cs = np.nonzero(inside)
+    px, py = px[hs, cs].astype(int) + 1, py[hs, cs].astype(int) + 1
+    busy = around[px, py] > 0
+    hs, cs, px, py = hs[busy], cs[busy], px[busy], py[busy]
+    neighbours = np.concatenate(
+        [table[px + a, py + b] for a in (-1, 0, 1) for b in (-1, 0, 1)], axis=1
+    )  # (N, 9 * max per cell), -1 where empty
+    point, slot = np.nonzero(neighbours >= 0)
+    h, c, d = hs[point], cs[point], neighbours[point, slot]
+    near = (u[h, c] - apexes[d, 0]) ** 2 + (v[h, c] - apexes[d, 1]) ** 2 < radius[d] ** 2
+    return h[near], c[near], d[near]
 
 
 def refine(

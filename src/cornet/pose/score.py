@@ -4,9 +4,9 @@ image's gradients.
 For a pose, the model is rendered (depth and normals) in a crop of at most ``crop`` pixels
 around its projection, at a scale k ≤ 1; the image is cut and resized to the same window.
 With g_I the image gradient (the strongest of the three colour channels' Sobel gradients at
-each pixel) and g_R the rendering's (the strongest over the three normal channels and the
-silhouette), both smoothed by a Gaussian of σ = 1 pixel, over the pixels E where the
-rendering has edges (|g_R| above a tenth of its maximum):
+each pixel, smoothed by a Gaussian of σ = 1 pixel) and g_R the rendering's (the strongest
+3×3 Sobel gradient over the three normal channels and the silhouette), over the pixels E
+where the rendering has edges (|g_R| above a tenth of its maximum):
 
     magnitude:    s = Σ_E |g_I| |g_R| / sqrt(Σ_E |g_I|² · Σ_E |g_R|²)
     orientation:  s = Σ_E |g_I · g_R| / sqrt(Σ_E |g_I|² · Σ_E |g_R|²)   (the default)
@@ -76,30 +76,25 @@ def image_window(image: np.ndarray, origin: np.ndarray, scale: float, crop: tupl
 
 
 def gradient_score(
-    image_gx: np.ndarray,
-    image_gy: np.ndarray,
-    depth: np.ndarray,
-    normals: np.ndarray,
-    orientation: bool = True,
+    image_gx: np.ndarray, image_gy: np.ndarray, depth: np.ndarray, normals: np.ndarray, orientation: bool = True
 ) -> float:
     """The score of one rendering against one image window (all (h, w) arrays)."""
     silhouette = (depth > 0).astype(np.float32)
     if silhouette.sum() < 4:
         return 0.0
     channels = np.concatenate([normals, 2.0 * silhouette[..., None]], axis=2).astype(np.float32)
-    rx, ry = _strongest_gradient(channels)
-    rx, ry = cv2.GaussianBlur(rx, (0, 0), 1.0), cv2.GaussianBlur(ry, (0, 0), 1.0)
+    rx, ry = _strongest_gradient(channels)  # the 3×3 Sobel kernel smooths enough here
     rendered = np.hypot(rx, ry)
     edges = rendered > 0.1 * rendered.max()
     if not edges.any():
         return 0.0
     ix, iy = image_gx[edges], image_gy[edges]
-    rx, ry = rx[edges], ry[edges]
+    rx, ry, rendered = rx[edges], ry[edges], rendered[edges]
     if orientation:
         numerator = np.abs(ix * rx + iy * ry).sum()
     else:
-        numerator = (np.hypot(ix, iy) * np.hypot(rx, ry)).sum()
-    denominator = np.sqrt((ix * ix + iy * iy).sum() * (rx * rx + ry * ry).sum())
+        numerator = (np.hypot(ix, iy) * rendered).sum()
+    denominator = np.sqrt((ix * ix + iy * iy).sum() * (rendered * rendered).sum())
     return float(numerator / denominator) if denominator > 0 else 0.0
 
 
@@ -133,7 +128,7 @@ def score_poses(
             ScoreWindows([], np.zeros(0), np.zeros((0, 2))),
         )
     windows = score_windows(model, poses, camera, crop)
-    depth, normals = get_renderer().render_depth_normals([model] * len(poses), poses, windows.cameras)
+    depth, normals = get_renderer().render_depth_normals([model] * len(poses), poses, windows.cameras, precision="f2")
     field = image_gradients(image) if gradients is None else gradients
     scores = np.zeros(len(poses))
     for k in range(len(poses)):
