@@ -62,10 +62,9 @@ def main() -> None:
     cameras = [tless.scale(0.5).crop(100, 75, 160, 120)] * count
     for label, mesh in (
         ("full mesh", model),
-        ("simplified, 1% of the diameter", simplify(model, 0.01 * model.diameter)),
-        ("simplified, 2% of the diameter", simplify(model, 0.02 * model.diameter)),
+        ("simplified, 1.5% of the diameter (as pose scoring)", simplify(model, 0.015 * model.diameter)),
     ):
-        batch = _rate(lambda mesh=mesh: renderer.render_depth_normals([mesh] * count, poses, cameras), 5)
+        batch = _rate(lambda mesh=mesh: renderer.render_depth_normals([mesh] * count, poses, cameras, "f2"), 5)
         print(
             f"batched scoring path, 160x120 crops, {label} ({len(mesh.faces)} triangles):"
             f" {1000 * batch / count:.2f} ms per pose"

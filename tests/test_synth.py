@@ -38,6 +38,7 @@ def small_dataset(tmp_path_factory):
 def test_stored_labels_are_the_projections_of_the_ground_truth_poses(small_dataset, tless_models):
     out, job = small_dataset
     dataset = BopDataset(out, split=job.split)
+    corners_of = {obj_id: extract_corners(model) for obj_id, model in tless_models.items()}
     checked = 0
     for scene_id in dataset.scene_ids:
         labels = json.loads((dataset.scene_dir(scene_id) / "scene_corners.json").read_text())
@@ -45,8 +46,7 @@ def test_stored_labels_are_the_projections_of_the_ground_truth_poses(small_datas
             for corner in labels["images"][str(record.im_id)]:
                 gt = record.gts[corner["gt_index"]]
                 assert gt.obj_id == corner["obj_id"]
-                corners = extract_corners(tless_models[gt.obj_id])
-                points_3d = corners.control_points(job.settings.spacing)[corner["corner_id"]]
+                points_3d = corners_of[gt.obj_id].control_points(job.settings.spacing)[corner["corner_id"]]
                 expected = project(points_3d[PERMUTATIONS[corner["sigma"]]], gt.pose, record.camera)
                 stored = np.reshape(corner["keypoints"], (7, 3))[:, :2]
                 # Stored poses and points carry a few decimals: agreement to 0.05 px.

@@ -156,7 +156,9 @@ def sample_scene(
     azimuth = rng.uniform(0, 2 * math.pi)
     elevation = math.radians(rng.uniform(*settings.elevation_deg))
     distance = rng.uniform(*settings.distance_mm)
-    target = np.array([*rng.uniform(-0.3 * spread, 0.3 * spread, 2), rng.uniform(0, 40)])
+    # The camera looks at the middle of the scene's objects, give or take.
+    middle = np.mean([xy for xy, _ in centres], axis=0) if centres else np.zeros(2)
+    target = np.array([*(middle + rng.uniform(-0.2 * spread, 0.2 * spread, 2)), rng.uniform(0, 40)])
     eye = target + distance * np.array(
         [
             math.cos(elevation) * math.cos(azimuth),
