@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import trimesh
 
-from cornet.assets import tless_model_path
+from cornet.assets import TLESS_MODELS, tless_model_path
 from cornet.cli import build_parser, main
 from cornet.io import write_image
 
@@ -70,3 +70,55 @@ def test_parser_knows_the_synth_options():
     assert args.objects == (7, 8) and args.instances == (2, 4)
     with pytest.raises(SystemExit):
         build_parser().parse_args(["synth", "--out", "x", "--objects", "7,a"])
+
+
+def test_estimate_command_with_given_detections_writes_poses_and_overlay(tmp_path, tless_models):
+    from cornet.corners import PERMUTATIONS, extract_corners
+    from cornet.geometry import Camera, Pose, axis_angle_to_matrix, project
+    from cornet.render import RenderObject, get_renderer
+
+    model = tless_models[26]
+    corners = extract_corners(model)
+    K = np.array([[1075.65, 0, 360], [0, 1073.9, 270], [0, 0, 1]])
+    camera = Camera(K, 720, 540)
+    pose = Pose(axis_angle_to_matrix([1.0, -0.6, 0.3], 2.2), np.array([10.0, -5.0, 700.0]))
+    write_image(tmp_path / "image.png", get_renderer().render([RenderObject(model, pose)], camera).rgb)
+    (tmp_path / "camera.json").write_text(json.dumps({"cam_K": K.ravel().tolist()}))
+    apex_cam = pose.apply(corners.apex)
+    facing = np.flatnonzero(np.sum((corners.outward @ pose.R.T) * -apex_cam, axis=1) > 0)
+    points = project(corners.control_points(20.0)[facing], pose, camera)
+    detections = {
+        "spacing": 20.0,
+        "detections": [
+            {"box": [0, 0, 1, 1], "score": 0.9, "control_points": p[PERMUTATIONS[k % 3]].tolist()}
+            for k, p in enumerate(points)
+        ],
+    }
+    (tmp_path / "detections.json").write_text(json.dumps(detections))
+    args = ["estimate", "--model", str(tless_model_path(26)), "--image", str(tmp_path / "image.png"),
+            "--camera", str(tmp_path / "camera.json"), "--detections", str(tmp_path / "detections.json"),
+            "--out", str(tmp_path / "poses.json"), "--overlay", str(tmp_path / "overlay.png")]  # fmt: skip
+    assert main(args) == 0
+    best = json.loads((tmp_path / "poses.json").read_text())["poses"][0]
+    assert np.allclose(best["t"], pose.t, atol=3.0)
+    assert np.abs(np.array(best["R"]).reshape(3, 3) - pose.R).max() < 0.02
+    assert (tmp_path / "overlay.png").stat().st_size > 10000
+
+
+def test_eval_command_scores_a_results_csv(tmp_path, capsys):
+    from cornet.data.bop import BopDataset
+    from cornet.eval.bop_results import Estimate, write_results
+    from cornet.synth.dataset import SynthJob, synthesize
+    from cornet.synth.scene import SceneSettings
+
+    settings = SceneSettings(objects=(29,), instances=(1, 1), primitives=(0, 0), occlusion="none", label_corners=False)
+    job = SynthJob(settings, images=2, seed=8, images_per_scene=2, split="test_primesense")
+    synthesize(tmp_path / "data", job, TLESS_MODELS, workers=1, progress=False)
+    dataset = BopDataset(tmp_path / "data", "test_primesense")
+    estimates = [Estimate(0, r.im_id, 29, 1.0, r.gts[0].pose, 0.1) for r in dataset.images(0)]
+    write_results(tmp_path / "exact.csv", estimates)
+    code = main(["eval", "--dataset", str(tmp_path / "data"), "--results", str(tmp_path / "exact.csv"),
+                 "--out", str(tmp_path / "report"), "--overlays", "1"])  # fmt: skip
+    assert code == 0
+    assert "| 00: 29 | 100.0 | 100.0 | 100.0 | 100.0 |" in capsys.readouterr().out
+    assert (tmp_path / "report" / "table.csv").exists() and any((tmp_path / "report" / "overlays").iterdir())

@@ -108,3 +108,34 @@ def test_crops_keep_corners_whose_apex_and_most_of_the_box_are_inside():
     assert len(kept_boxes) == 1 and np.allclose(kept_points[0, 0], [30, 30])
     shifted, _ = crop_corners(boxes, points, 5, 5, 100, 100)
     assert np.allclose(shifted[0], [5, 5, 45, 45])
+
+
+def test_shipped_detector_finds_the_corners_of_a_rendered_box_where_they_are():
+    from cornet.corners import extract_corners
+    from cornet.detector.infer import Detector
+    from cornet.geometry import Camera, Pose, look_at
+    from cornet.mesh import box_mesh
+    from cornet.render import Material, RenderObject, TexturedPlane, get_renderer
+    from cornet.synth.labels import label_corners
+
+    camera = Camera(np.array([[1075.65, 0, 360], [0, 1073.9, 270], [0, 0, 1]]), 720, 540)
+    box = box_mesh((90, 60, 45))
+    pose = look_at(np.array([380.0, -450.0, 420.0]), np.zeros(3), np.array([0.0, 0.0, 1.0]))
+    texture = np.full((64, 64, 3), 90, np.uint8)
+    texture[::8] = 140
+    floor = pose.compose(Pose(np.eye(3), np.array([0.0, 0.0, -22.5])))  # the box rests on it
+    plane = TexturedPlane(texture, floor, size=(3000, 3000), repeat=20)
+    out = get_renderer().render(
+        [RenderObject(box, pose, Material((0.6, 0.6, 0.62)))], camera, plane=plane, silhouettes=True
+    )
+    detector = Detector()
+    labels = label_corners(
+        extract_corners(box), detector.spacing, pose, camera, out.depth, out.instance, 0, out.silhouettes[0], 3.0
+    )
+    truth = labels.points[labels.positive, 0]
+    assert len(truth) >= 6  # a box seen from above its corner shows 7
+    detections = detector.detect(out.rgb).above(0.5)
+    distances = np.linalg.norm(truth[:, None] - detections.points[None, :, 0], axis=2).min(axis=1)
+    found = distances < 8.0
+    assert found.sum() >= len(truth) - 1
+    assert np.median(distances[found]) < 4.0

@@ -6,9 +6,7 @@ import json
 import os
 import re
 import tempfile
-from collections.abc import Callable
 from pathlib import Path
-from typing import IO
 
 import cv2
 import numpy as np
@@ -29,8 +27,8 @@ def _current_umask() -> int:
 _UMASK = _current_umask()
 
 
-def write_atomic(path: str | Path, write: Callable[[IO[bytes]], None]) -> Path:
-    """Call ``write(stream)`` on a temporary file beside ``path``, then rename it to ``path``.
+def write_bytes(path: str | Path, data: bytes) -> Path:
+    """Write ``data`` to a temporary file beside ``path``, then rename it to ``path``.
 
     A crash or a full disk leaves ``path`` as it was, never half written.
     """
@@ -39,7 +37,7 @@ def write_atomic(path: str | Path, write: Callable[[IO[bytes]], None]) -> Path:
     handle, temporary = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
         with os.fdopen(handle, "wb") as stream:
-            write(stream)
+            stream.write(data)
         os.chmod(temporary, 0o666 & ~_UMASK)  # mkstemp makes 0600; give the usual mode
         os.replace(temporary, path)
     except BaseException:
@@ -56,8 +54,7 @@ def write_json(path: str | Path, data: object, indent: int | None = 1) -> Path:
     text = json.dumps(data, indent=indent)
     if indent is not None:
         text = _NUMBER_LIST.sub(lambda m: "[" + " ".join(m.group(1).split()) + "]", text)
-    payload = text.encode()
-    return write_atomic(path, lambda stream: stream.write(payload))
+    return write_bytes(path, text.encode())
 
 
 def read_json(path: str | Path, what: str = "JSON file") -> object:
@@ -85,8 +82,7 @@ def encode_image(image: np.ndarray, extension: str = ".png", quality: int = 95) 
 def write_image(path: str | Path, image: np.ndarray) -> Path:
     """Write an RGB or grey image (the extension picks the format), atomically."""
     path = Path(path)
-    data = encode_image(image, path.suffix.lower() or ".png")
-    return write_atomic(path, lambda stream: stream.write(data))
+    return write_bytes(path, encode_image(image, path.suffix.lower() or ".png"))
 
 
 def read_image(path: str | Path, unchanged: bool = False) -> np.ndarray:

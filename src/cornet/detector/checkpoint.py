@@ -15,7 +15,7 @@ import torch
 from cornet import __version__
 from cornet.detector.model import DetectorConfig, build_model
 from cornet.errors import CornetError
-from cornet.io import write_atomic
+from cornet.io import write_bytes
 
 CHECKPOINT_FORMAT = "cornet-detector/1"
 
@@ -46,8 +46,7 @@ def save_checkpoint(
     }
     buffer = io.BytesIO()
     torch.save(payload, buffer)
-    data = buffer.getvalue()
-    return write_atomic(path, lambda stream: stream.write(data))
+    return write_bytes(path, buffer.getvalue())
 
 
 def read_checkpoint(path: str | Path, map_location: str = "cpu") -> dict:

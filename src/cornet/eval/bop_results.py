@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from cornet.geometry import Pose, nearest_rotation
-from cornet.io import InputError, write_atomic
+from cornet.io import InputError, write_bytes
 
 HEADER = ["scene_id", "im_id", "obj_id", "score", "R", "t", "time"]
 
@@ -43,8 +43,7 @@ def format_row(e: Estimate) -> list[str]:
 def write_results(path: str | Path, estimates: list[Estimate]) -> Path:
     """Write a BOP results CSV atomically."""
     lines = [",".join(HEADER)] + [",".join(format_row(e)) for e in estimates]
-    data = ("\n".join(lines) + "\n").encode()
-    return write_atomic(path, lambda stream: stream.write(data))
+    return write_bytes(path, ("\n".join(lines) + "\n").encode())
 
 
 def read_results(path: str | Path) -> list[Estimate]:

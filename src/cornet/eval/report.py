@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from cornet.eval.score import InstanceResult, average_recalls
-from cornet.io import write_atomic
+from cornet.io import write_bytes
 
 DETECTION_IOU = 0.4
 LEVELS = (0.1, 0.2, 0.3)
@@ -135,9 +135,7 @@ def write_report(out: Path, results: list[InstanceResult], targets: list[tuple[i
     """table.md, table.csv, recall.png under ``out``; returns the markdown."""
     rows = target_rows(results, targets)
     markdown = f"# {title}\n\n" + markdown_table(rows, results)
-    write_atomic(out / "table.md", lambda s: s.write(markdown.encode()))
-    table = csv_table(rows).encode()
-    write_atomic(out / "table.csv", lambda s: s.write(table))
-    png = recall_curves_png(results, targets)
-    write_atomic(out / "recall.png", lambda s: s.write(png))
+    write_bytes(out / "table.md", markdown.encode())
+    write_bytes(out / "table.csv", csv_table(rows).encode())
+    write_bytes(out / "recall.png", recall_curves_png(results, targets))
     return markdown

@@ -45,7 +45,7 @@ from cornet.data.bop import (
     write_scene_json,
 )
 from cornet.errors import CornetError
-from cornet.io import InputError, read_json, write_atomic, write_json
+from cornet.io import InputError, read_json, write_bytes, write_json
 from cornet.mesh import CadModel, load_mesh
 from cornet.synth.labels import CornerLabels, label_corners
 from cornet.synth.scene import SceneSettings, SceneSpec, primitive_library, render_scene, sample_scene
@@ -261,8 +261,7 @@ def copy_models(out: Path, obj_ids: list[int], models_dir: Path) -> None:
     for obj_id in obj_ids:
         target = folder / f"obj_{obj_id:06d}.ply"
         if not target.exists():
-            data = find_model_file(models_dir, obj_id).read_bytes()
-            write_atomic(target, lambda stream, data=data: stream.write(data))
+            write_bytes(target, find_model_file(models_dir, obj_id).read_bytes())
     infos = {int(p.stem[4:]): load_mesh(p).info() for p in sorted(folder.glob("obj_*.ply"))}
     write_models_info(folder / "models_info.json", infos)
 
