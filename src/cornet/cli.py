@@ -193,7 +193,7 @@ def _add_synth(sub) -> None:
             "again), deterministic for a seed. Use --distractors and --no-corner-labels for test sets."
         ),
     )
-    p.add_argument("--out", required=True, help="dataset folder")
+    p.add_argument("--out", help="dataset folder (required unless --preview)")
     p.add_argument(
         "--objects",
         type=_id_list,
@@ -281,6 +281,8 @@ def _run_synth(args) -> int:
         write_image(args.preview, contact_sheet(SceneMaker(job, models)))
         print(f"preview -> {args.preview}")
         return 0
+    if not args.out:
+        raise CornetError("synth needs --out DIR (or --preview PNG)")
     start = time.perf_counter()
     written = synthesize(args.out, job, models, workers=args.workers)
     elapsed = time.perf_counter() - start
