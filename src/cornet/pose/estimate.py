@@ -25,6 +25,7 @@ import numpy as np
 
 from cornet.corners import Corners
 from cornet.errors import CornetError
+from cornet.eval.metrics import mask_iou
 from cornet.geometry import Camera, Pose
 from cornet.mesh import CadModel
 from cornet.pose.ransac import Hypotheses, all_hypotheses, cluster_poses, match_detections, refine
@@ -118,7 +119,7 @@ def estimate_poses(
     if len(corners) == 0:
         raise CornetError(
             f"{model.name}: the model has no corners; CorNet estimates poses from 3D corners "
-            f"(vertices where three faces meet), so it cannot handle this object"
+            f"(points where three planar faces meet), so it cannot handle this object"
         )
     camera.check_image(image)
     detected = _check_detections(detected_points)
@@ -207,7 +208,7 @@ def estimate_poses(
     for k in order:
         if len(chosen) >= settings.max_results:
             break
-        overlaps = [_iou(full_masks[k], full_masks[c]) for c in chosen]
+        overlaps = [mask_iou(full_masks[k], full_masks[c]) for c in chosen]
         if all(o <= settings.nms_iou for o in overlaps):
             chosen.append(int(k))
     times.scoring += time.perf_counter() - start
@@ -227,8 +228,3 @@ def estimate_poses(
             )
         )
     return results
-
-
-def _iou(a: np.ndarray, b: np.ndarray) -> float:
-    union = np.logical_or(a, b).sum()
-    return float(np.logical_and(a, b).sum() / union) if union else 0.0
