@@ -5,7 +5,8 @@ points (7 × 2), in coordinates normalised to the RoI box: ``((x - x0) / w - 0.5
 (y - y0) / h - 0.5)``. It is trained on positive RoIs (those matched to a corner) with a
 smooth-L1 loss (β = 0.05) rather than a squared one: early in training many positives
 cover a corner loosely and their targets are far off; smooth-L1 keeps their gradients
-bounded, as Faster R-CNN's own box regression does.
+bounded, as Faster R-CNN's own box regression does. The loss takes the best of the three
+relabellings of the target (``control_point_loss``).
 
 Images are not resized (the transform only normalises): corners have a physical size, so
 the scale seen in training must be the scale at test time.
@@ -25,6 +26,7 @@ from torchvision.models.detection.roi_heads import RoIHeads, fastrcnn_loss
 from torchvision.models.detection.transform import GeneralizedRCNNTransform
 from torchvision.ops import MultiScaleRoIAlign
 
+from cornet.corners import PERMUTATIONS
 from cornet.detector.backbone import build_backbone
 
 NUM_POINTS = 7
@@ -58,6 +60,22 @@ def decode_points(codes: torch.Tensor, boxes: torch.Tensor) -> torch.Tensor:
     origin = boxes[:, None, :2]
     size = (boxes[:, None, 2:] - boxes[:, None, :2]).clamp(min=1e-3)
     return (codes + 0.5) * size + origin
+
+
+def control_point_loss(codes: torch.Tensor, wanted: torch.Tensor) -> torch.Tensor:
+    """Smooth-L1 between predicted and wanted codes (P, 7, 2), summed over the 14 numbers,
+    the least over the relabellings {I, Σ1, Σ2} of the target, averaged over RoIs.
+
+    The canonical order of a label flips where two axes point equally near the image's up
+    direction; a loss bound to it would pull predictions near such views towards the average
+    of two orders, which is no corner. The pose search tries all three orders anyway.
+    """
+    table = torch.as_tensor(np.stack(PERMUTATIONS), device=wanted.device)  # (3, 7)
+    relabelled = wanted[:, table]  # (P, 3, 7, 2)
+    per_order = F.smooth_l1_loss(
+        codes[:, None].expand_as(relabelled), relabelled, beta=CONTROL_POINT_BETA, reduction="none"
+    )
+    return per_order.sum(dim=(2, 3)).min(dim=1).values.mean()
 
 
 class ControlPointHead(nn.Module):
@@ -100,12 +118,7 @@ class CornerRoIHeads(RoIHeads):
                 positive_points.append(target["control_points"][matched[positive]])
             codes = self.point_head(self.point_roi_pool(features, positive_boxes, image_shapes))
             wanted = encode_points(torch.cat(positive_points), torch.cat(positive_boxes))
-            if len(wanted):
-                loss_points = F.smooth_l1_loss(codes, wanted, beta=CONTROL_POINT_BETA, reduction="sum") / max(
-                    1, sum(len(b) for b in positive_boxes)
-                )
-            else:
-                loss_points = codes.sum() * 0.0
+            loss_points = control_point_loss(codes, wanted) if len(wanted) else codes.sum() * 0.0
             losses = {
                 "loss_classifier": loss_classifier,
                 "loss_box_reg": loss_box_reg,
