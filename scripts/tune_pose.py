@@ -33,6 +33,7 @@ def main() -> None:
     parser.add_argument("--images", type=int, default=30)
     parser.add_argument("--checkpoint")
     parser.add_argument("--tolerances", default="0.25,0.35,0.5")
+    parser.add_argument("--apex-weights", default="1,6")
     parser.add_argument("--min-visib", type=float, default=0.5)
     args = parser.parse_args()
     warnings.simplefilter("ignore", MeshWarning)
@@ -48,8 +49,9 @@ def main() -> None:
     for record in records:
         image = record.rgb()
         cache.append((record, image, detector.detect(image), image_gradients(image)))
-    for tolerance in [float(t) for t in args.tolerances.split(",")]:
-        settings = replace(PoseSettings(spacing=detector.spacing), inlier_tolerance=tolerance)
+    grid = [(float(t), float(w)) for t in args.tolerances.split(",") for w in args.apex_weights.split(",")]
+    for tolerance, apex_weight in grid:
+        settings = replace(PoseSettings(spacing=detector.spacing), inlier_tolerance=tolerance, apex_weight=apex_weight)
         hits, total, seconds = 0, 0, 0.0
         for record, image, detections, gradient in cache:
             for obj_id in sorted({g.obj_id for g in record.gts}):
@@ -69,7 +71,8 @@ def main() -> None:
                         default=np.inf,
                     )
                     hits += best < 0.1 * models[obj_id].diameter
-        print(f"inlier tolerance {tolerance}: {100 * hits / max(total, 1):.1f}% of {total} instances within 10% "
+        print(f"inlier tolerance {tolerance}, apex weight {apex_weight}: {100 * hits / max(total, 1):.1f}% of {total} "
+              f"instances within 10% "
               f"of the diameter; {seconds / max(total, 1):.2f} s per object")  # fmt: skip
 
 

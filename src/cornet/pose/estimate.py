@@ -36,6 +36,7 @@ from cornet.pose.score import masks_in_image, score_poses
 class PoseSettings:
     spacing: float = 20.0
     inlier_tolerance: float = 0.25
+    apex_weight: float = 1.0  # how much more the apex counts than each other control point
     min_inliers: int = 1
     cluster_angle_deg: float = 10.0
     cluster_distance: float = 0.05  # × diameter
@@ -134,7 +135,9 @@ def estimate_poses(
     times.counts["hypotheses"] = len(hypotheses)
 
     start = time.perf_counter()
-    matches = match_detections(hypotheses, model_points, corners.outward, detected, camera, settings.inlier_tolerance)
+    matches = match_detections(
+        hypotheses, model_points, corners.outward, detected, camera, settings.inlier_tolerance, settings.apex_weight
+    )
     inliers = matches.inliers(settings.inlier_tolerance)
     counts = inliers.sum(axis=1)
     # Ties in inliers are broken by the mean error, so the most precise pose leads a cluster.
@@ -163,13 +166,13 @@ def estimate_poses(
         members = np.flatnonzero(inliers[h])
         corner_ids, sigmas = matches.corner[h, members], matches.sigma[h, members]
         for _ in range(2):
-            R, t = refine(R, t, model_points, detected, members, corner_ids, sigmas, camera)
+            R, t = refine(R, t, model_points, detected, members, corner_ids, sigmas, camera, settings.apex_weight)
         rotations.append(R)
         translations.append(t)
     refined = hypotheses.take(representatives)
     refined = Hypotheses(np.array(rotations), np.array(translations), refined.corner, refined.detection, refined.sigma)
     refined_matches = match_detections(
-        refined, model_points, corners.outward, detected, camera, settings.inlier_tolerance
+        refined, model_points, corners.outward, detected, camera, settings.inlier_tolerance, settings.apex_weight
     )
     refined_inliers = refined_matches.inliers(settings.inlier_tolerance)
     refined_counts = refined_inliers.sum(axis=1)

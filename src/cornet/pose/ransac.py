@@ -126,11 +126,13 @@ def match_detections(
     detected: np.ndarray,
     camera: Camera,
     tolerance: float,
+    apex_weight: float = 1.0,
 ) -> Matches:
     """Reproject every CAD corner under every hypothesis and match it to the detections.
 
-    The error of a (corner, detection) pair is the mean distance of the 7 points divided by
-    the detection's size (the mean distance of M1..M6 to M0), minimised over {I, Σ1, Σ2}.
+    The error of a (corner, detection) pair is the weighted mean distance of the 7 points
+    (the apex counting ``apex_weight`` times, the others once) divided by the detection's
+    size (the mean distance of M1..M6 to M0), minimised over {I, Σ1, Σ2}.
     Pairs whose apexes are further apart than 2 × tolerance × size are not compared.
 
     Args:
@@ -146,16 +148,26 @@ def match_detections(
     if H == 0 or D == 0:
         return Matches(error, best_corner, best_sigma)
     size = np.maximum(np.linalg.norm(detected[:, 1:] - detected[:, :1], axis=2).mean(axis=1), 1.0)
+    weights = point_weights(apex_weight)
     for start in range(0, H, _CHUNK):
         rows = slice(start, min(H, start + _CHUNK))
         _match_chunk(
             hypotheses.R[rows], hypotheses.t[rows], model_points, facing, detected, size, camera, tolerance,
-            error[rows], best_corner[rows], best_sigma[rows],
+            weights, error[rows], best_corner[rows], best_sigma[rows],
         )  # fmt: skip
     return Matches(error, best_corner, best_sigma)
 
 
-def _match_chunk(R, t, model_points, facing, detected, size, camera, tolerance, error, best_corner, best_sigma) -> None:
+def point_weights(apex_weight: float) -> np.ndarray:
+    """(7,) weights of the control points, summing to 1: the apex ``apex_weight``, others 1."""
+    weights = np.ones(7)
+    weights[0] = apex_weight
+    return weights / weights.sum()
+
+
+def _match_chunk(
+    R, t, model_points, facing, detected, size, camera, tolerance, weights, error, best_corner, best_sigma
+) -> None:
     """:func:`match_detections` for a slice of hypotheses, written into slices of its outputs."""
     K = camera.K
     # Apexes first (float32, squared distances): most (hypothesis, corner) pairs are far
@@ -182,7 +194,7 @@ def _match_chunk(R, t, model_points, facing, detected, size, camera, tolerance, 
     )
     valid = np.all(points[..., 2] > 1.0, axis=1)
     candidates = detected[d][:, _TABLE]  # (P, 3, 7, 2): each detection under each relabelling
-    distances = np.linalg.norm(candidates - projected[:, None], axis=3).mean(axis=2)  # (P, 3)
+    distances = np.linalg.norm(candidates - projected[:, None], axis=3) @ weights  # (P, 3)
     sigma = np.argmin(distances, axis=1)
     relative = np.where(valid, distances[np.arange(len(h)), sigma] / size[d], np.inf)
     # The best pair per (hypothesis, detection): sort by error, the first occurrence wins.
@@ -246,11 +258,14 @@ def refine(
     corners: np.ndarray,
     sigmas: np.ndarray,
     camera: Camera,
+    apex_weight: float = 1.0,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Levenberg-Marquardt on the 7 correspondences of every inlier, starting from (R, t)."""
-    object_points = np.concatenate([model_points[c] for c in corners])
+    """Levenberg-Marquardt on the 7 correspondences of every inlier, starting from (R, t);
+    each apex counts ``apex_weight`` times (rounded), the other points once."""
+    rows = np.concatenate([np.zeros(max(1, round(apex_weight)) - 1, int), np.arange(7)])
+    object_points = np.concatenate([model_points[c][rows] for c in corners])
     image_points = np.concatenate(
-        [detected[j][PERMUTATIONS[s]] for j, s in zip(inlier_detections, sigmas, strict=True)]
+        [detected[j][PERMUTATIONS[s]][rows] for j, s in zip(inlier_detections, sigmas, strict=True)]
     )
     rvec, tvec = cv2.solvePnPRefineLM(
         np.ascontiguousarray(object_points),
