@@ -139,3 +139,16 @@ def test_shipped_detector_finds_the_corners_of_a_rendered_box_where_they_are():
     found = distances < 8.0
     assert found.sum() >= len(truth) - 1
     assert np.median(distances[found]) < 4.0
+
+
+def test_corners_that_coincide_in_the_image_are_labelled_once():
+    from cornet.data.corner_dataset import separate
+
+    def corner(x, y, visible):
+        points = [(x, y)] + [(x + 20 * dx, y + 20 * dy) for dx, dy in ((1, 0), (0, 1), (-1, -1))] * 2
+        return {"keypoints": [v for px, py in points for v in (px, py, 2)], "visible_fraction": visible}
+
+    corners = [corner(100, 100, 0.6), corner(103, 101, 0.9), corner(160, 100, 0.5)]
+    kept = separate(corners, 0.35)
+    assert [c["visible_fraction"] for c in kept] == [0.9, 0.5]  # the more visible of the close pair
+    assert len(separate(corners, 0.0)) == 3

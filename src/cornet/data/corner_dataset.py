@@ -18,6 +18,7 @@ from torch.utils.data import Dataset
 from cornet.io import InputError, read_image, read_json
 
 SCENE_CORNERS_FORMAT = "cornet-scene-corners/1"
+MIN_SEPARATION = 0.35
 
 
 @dataclass(frozen=True)
@@ -30,8 +31,30 @@ class CornerSample:
     obj_ids: np.ndarray
 
 
-def read_corner_samples(root: str | Path, split: str = "train_synth") -> tuple[list[CornerSample], float]:
-    """All images with their positive corners; returns (samples, control-point spacing)."""
+def separate(corners: list[dict], min_separation: float) -> list[dict]:
+    """Keep one of the positive corners whose apexes nearly coincide in the image.
+
+    Corners closer than ``min_separation`` × their projected spacing (a step beside an edge,
+    the two ends of a short bevel) look like one corner: labelling both would give the same
+    image patch two different targets. The most visible one is kept.
+    """
+    if min_separation <= 0 or len(corners) < 2:
+        return corners
+    points = np.array([np.reshape(c["keypoints"], (7, 3))[:, :2] for c in corners])
+    size = np.linalg.norm(points[:, 1:] - points[:, :1], axis=2).mean(axis=1)
+    order = sorted(range(len(corners)), key=lambda i: -corners[i]["visible_fraction"])
+    kept: list[int] = []
+    for i in order:
+        if all(np.linalg.norm(points[i, 0] - points[k, 0]) >= min_separation * min(size[i], size[k]) for k in kept):
+            kept.append(i)
+    return [corners[i] for i in sorted(kept)]
+
+
+def read_corner_samples(
+    root: str | Path, split: str = "train_synth", min_separation: float = MIN_SEPARATION
+) -> tuple[list[CornerSample], float]:
+    """All images with their positive corners (see :func:`separate`); returns (samples,
+    control-point spacing)."""
     root = Path(root)
     split_dir = root / split
     if not split_dir.is_dir():
@@ -51,7 +74,7 @@ def read_corner_samples(root: str | Path, split: str = "train_synth") -> tuple[l
             raise InputError(f"{path}: spacing {data['spacing']} differs from {spacing} in other scenes")
         spacing = float(data["spacing"])
         for im_id, corners in sorted(data["images"].items(), key=lambda kv: int(kv[0])):
-            positives = [c for c in corners if c["positive"]]
+            positives = separate([c for c in corners if c["positive"]], min_separation)
             rgb = next(
                 (
                     scene / "rgb" / f"{int(im_id):06d}{e}"
