@@ -34,6 +34,7 @@ def main() -> None:
     parser.add_argument("--checkpoint")
     parser.add_argument("--tolerances", default="0.25,0.35,0.5")
     parser.add_argument("--apex-weights", default="1,6")
+    parser.add_argument("--schedules", default="1,1;2,1.5,1", help="refinement tolerance factors, ';' between")
     parser.add_argument("--min-visib", type=float, default=0.5)
     args = parser.parse_args()
     warnings.simplefilter("ignore", MeshWarning)
@@ -49,9 +50,17 @@ def main() -> None:
     for record in records:
         image = record.rgb()
         cache.append((record, image, detector.detect(image), image_gradients(image)))
-    grid = [(float(t), float(w)) for t in args.tolerances.split(",") for w in args.apex_weights.split(",")]
-    for tolerance, apex_weight in grid:
-        settings = replace(PoseSettings(spacing=detector.spacing), inlier_tolerance=tolerance, apex_weight=apex_weight)
+    grid = [
+        (float(t), float(w), tuple(float(f) for f in schedule.split(",")))
+        for t in args.tolerances.split(",")
+        for w in args.apex_weights.split(",")
+        for schedule in args.schedules.split(";")
+    ]
+    for tolerance, apex_weight, schedule in grid:
+        settings = replace(
+            PoseSettings(spacing=detector.spacing),
+            inlier_tolerance=tolerance, apex_weight=apex_weight, refine_schedule=schedule,
+        )  # fmt: skip
         hits, total, seconds = 0, 0, 0.0
         for record, image, detections, gradient in cache:
             for obj_id in sorted({g.obj_id for g in record.gts}):
@@ -71,9 +80,11 @@ def main() -> None:
                         default=np.inf,
                     )
                     hits += best < 0.1 * models[obj_id].diameter
-        print(f"inlier tolerance {tolerance}, apex weight {apex_weight}: {100 * hits / max(total, 1):.1f}% of {total} "
-              f"instances within 10% "
-              f"of the diameter; {seconds / max(total, 1):.2f} s per object")  # fmt: skip
+        share = 100 * hits / max(total, 1)
+        print(
+            f"tolerance {tolerance}, apex weight {apex_weight}, schedule {schedule}: {share:.1f}% of {total} "
+            f"instances within 10% of the diameter; {seconds / max(total, 1):.2f} s per object"
+        )
 
 
 if __name__ == "__main__":

@@ -37,6 +37,7 @@ class PoseSettings:
     spacing: float = 20.0
     inlier_tolerance: float = 0.25
     apex_weight: float = 1.0  # how much more the apex counts than each other control point
+    refine_schedule: tuple[float, ...] = (1.0, 1.0)  # inlier tolerance factors of the refinement rounds
     min_inliers: int = 1
     cluster_angle_deg: float = 10.0
     cluster_distance: float = 0.05  # × diameter
@@ -163,9 +164,24 @@ def estimate_poses(
     rotations, translations = [], []
     for h in representatives:
         R, t = hypotheses.R[h], hypotheses.t[h]
-        members = np.flatnonzero(inliers[h])
-        corner_ids, sigmas = matches.corner[h, members], matches.sigma[h, members]
-        for _ in range(2):
+        # Coarse to fine: a pose from one corner is rough, so its first matches are sought
+        # further away; each refinement tightens the tolerance.
+        for factor in settings.refine_schedule:
+            tolerance = factor * settings.inlier_tolerance
+            single = Hypotheses(
+                R[None],
+                t[None],
+                hypotheses.corner[h : h + 1],
+                hypotheses.detection[h : h + 1],
+                hypotheses.sigma[h : h + 1],
+            )
+            found = match_detections(
+                single, model_points, corners.outward, detected, camera, tolerance, settings.apex_weight
+            )
+            members = np.flatnonzero(found.inliers(tolerance)[0])
+            if len(members) == 0:
+                break
+            corner_ids, sigmas = found.corner[0, members], found.sigma[0, members]
             R, t = refine(R, t, model_points, detected, members, corner_ids, sigmas, camera, settings.apex_weight)
         rotations.append(R)
         translations.append(t)
