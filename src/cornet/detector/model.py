@@ -46,6 +46,10 @@ class DetectorConfig:
     detections_per_image: int = 100
     score_threshold: float = 0.05
     nms_threshold: float = 0.4
+    # RoIs sampled per training image, and the share of positives: corners crowd the images,
+    # and every positive RoI also trains the control-point branch.
+    roi_batch_per_image: int = 256
+    roi_positive_fraction: float = 0.5
 
 
 def encode_points(points: torch.Tensor, boxes: torch.Tensor) -> torch.Tensor:
@@ -170,7 +174,7 @@ def build_model(config: DetectorConfig = DetectorConfig(), pretrained_backbone: 
         rpn_post_nms_top_n_test=300,
         rpn_pre_nms_top_n_train=1200,
         rpn_post_nms_top_n_train=500,
-        box_batch_size_per_image=128,
+        box_batch_size_per_image=config.roi_batch_per_image,
     )
     box_head = model.roi_heads.box_head
     if config.head_hidden != 1024:
@@ -185,8 +189,8 @@ def build_model(config: DetectorConfig = DetectorConfig(), pretrained_backbone: 
         heads.box_predictor,
         fg_iou_thresh=0.5,
         bg_iou_thresh=0.5,
-        batch_size_per_image=128,
-        positive_fraction=0.25,
+        batch_size_per_image=config.roi_batch_per_image,
+        positive_fraction=config.roi_positive_fraction,
         bbox_reg_weights=None,
         score_thresh=config.score_threshold,
         nms_thresh=config.nms_threshold,
