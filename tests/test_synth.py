@@ -123,26 +123,15 @@ def test_occluded_corner_is_not_a_positive():
     plate = box_mesh((15, 15, 2))
     ray = apex_cam[nearest] / np.linalg.norm(apex_cam[nearest])
     plate_pose = Pose(np.eye(3), apex_cam[nearest] - 100 * ray)
-    kwargs = dict(spacing=15.0, pose=pose, camera=CAMERA, depth_tolerance=3.0)
-    clear = _render_boxes([RenderObject(box, pose)])
-    labels = label_corners(
-        corners,
-        depth=clear.depth,
-        instance=clear.instance,
-        instance_index=0,
-        silhouette=clear.silhouettes[0],
-        **kwargs,
-    )
+
+    def labels_in(rendering):
+        return label_corners(
+            corners, 15.0, pose, CAMERA, rendering.depth, rendering.instance, 0, rendering.silhouettes[0], 3.0
+        )
+
+    labels = labels_in(_render_boxes([RenderObject(box, pose)]))
     assert labels.positive[nearest]
-    covered = _render_boxes([RenderObject(box, pose), RenderObject(plate, plate_pose)])
-    labels_covered = label_corners(
-        corners,
-        depth=covered.depth,
-        instance=covered.instance,
-        instance_index=0,
-        silhouette=covered.silhouettes[0],
-        **kwargs,
-    )
+    labels_covered = labels_in(_render_boxes([RenderObject(box, pose), RenderObject(plate, plate_pose)]))
     assert labels_covered.occluded[nearest] and not labels_covered.positive[nearest]
     others = np.arange(len(corners)) != nearest
     assert np.array_equal(labels_covered.positive[others], labels.positive[others])
