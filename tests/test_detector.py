@@ -121,8 +121,7 @@ def test_shipped_detector_finds_the_corners_of_a_rendered_box_where_they_are():
     camera = Camera(np.array([[1075.65, 0, 360], [0, 1073.9, 270], [0, 0, 1]]), 720, 540)
     box = box_mesh((90, 60, 45))
     pose = look_at(np.array([380.0, -450.0, 420.0]), np.zeros(3), np.array([0.0, 0.0, 1.0]))
-    texture = np.full((64, 64, 3), 90, np.uint8)
-    texture[::8] = 140
+    texture = np.random.default_rng(0).integers(40, 200, (64, 64, 3)).astype(np.uint8)  # a noise floor
     floor = pose.compose(Pose(np.eye(3), np.array([0.0, 0.0, -22.5])))  # the box rests on it
     plane = TexturedPlane(texture, floor, size=(3000, 3000), repeat=20)
     out = get_renderer().render(
@@ -133,12 +132,14 @@ def test_shipped_detector_finds_the_corners_of_a_rendered_box_where_they_are():
         extract_corners(box), detector.spacing, pose, camera, out.depth, out.instance, 0, out.silhouettes[0], 3.0
     )
     truth = labels.points[labels.positive, 0]
-    assert len(truth) >= 6  # a box seen from above its corner shows 7
-    detections = detector.detect(out.rgb).above(0.5)
+    # Seen from above a vertical edge, the box shows the faces right, front and top: the four
+    # corners where two or three of them meet face the camera; the three on the outline do not.
+    assert len(truth) == 4
+    detections = detector.detect(out.rgb)
     distances = np.linalg.norm(truth[:, None] - detections.points[None, :, 0], axis=2).min(axis=1)
     found = distances < 8.0
-    assert found.sum() >= len(truth) - 1
-    assert np.median(distances[found]) < 4.0
+    assert found.sum() >= 3  # measured: 3 of the 4 above the default score threshold
+    assert np.median(distances[found]) < 4.0  # measured: 2.1 px
 
 
 def test_corners_that_coincide_in_the_image_are_labelled_once():

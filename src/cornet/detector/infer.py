@@ -9,7 +9,7 @@ import numpy as np
 import torch
 
 from cornet.detector.checkpoint import load_model
-from cornet.detector.model import image_to_tensor
+from cornet.detector.model import DetectorConfig, image_to_tensor
 from cornet.errors import CornetError
 
 DEFAULT_CHECKPOINT = Path(__file__).resolve().parents[1] / "assets" / "detector.pt"
@@ -72,11 +72,17 @@ class Detections:
 class Detector:
     """A corner detector loaded from a checkpoint (default: the one shipped with cornet)."""
 
-    def __init__(self, checkpoint: str | Path | None = None, device: str = "cpu", score_threshold: float = 0.3):
+    def __init__(
+        self,
+        checkpoint: str | Path | None = None,
+        device: str = "cpu",
+        score_threshold: float = 0.3,
+        nms_threshold: float = DetectorConfig.nms_threshold,
+    ):
         path = Path(checkpoint) if checkpoint else DEFAULT_CHECKPOINT
         if device.startswith("cuda") and not torch.cuda.is_available():
             raise CornetError("--device cuda: no CUDA device is available here")
-        self.model, payload = load_model(path, device)
+        self.model, payload = load_model(path, device, nms_threshold)
         self.device = device
         self.spacing = float(payload["spacing"])
         self.checkpoint = path

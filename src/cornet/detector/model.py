@@ -45,7 +45,9 @@ class DetectorConfig:
     point_hidden: int = 512
     detections_per_image: int = 100
     score_threshold: float = 0.05
-    nms_threshold: float = 0.4
+    # Corners crowd: the boxes of two true corners a few pixels apart overlap by more than
+    # the usual 0.4 IoU (0.4 kept 35% of the visible corners of unseen objects, 0.7 kept 55%).
+    nms_threshold: float = 0.7
     # RoIs sampled per training image, and the share of positives: corners crowd the images,
     # and every positive RoI also trains the control-point branch.
     roi_batch_per_image: int = 256

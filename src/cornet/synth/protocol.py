@@ -39,6 +39,15 @@ def scene_settings(scene_id: int) -> SceneSettings:
     )
 
 
+def single_object_settings(obj_id: int, label_corners: bool = False) -> SceneSettings:
+    """One instance of ``obj_id`` alone on a textured plane, no clutter, no occlusion: the
+    easiest case for the pipeline (its test and ``bench/single_object.py``)."""
+    return SceneSettings(
+        objects=(obj_id,), instances=(1, 1), primitives=(0, 0), occlusion="none",
+        distance_mm=(600.0, 700.0), elevation_deg=(35.0, 55.0), label_corners=label_corners,
+    )  # fmt: skip
+
+
 def scene_job(scene_id: int, images: int, seed: int) -> SynthJob:
     return SynthJob(scene_settings(scene_id), images=images, seed=seed, images_per_scene=images, split=SPLIT)
 

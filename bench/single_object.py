@@ -1,0 +1,95 @@
+"""The whole pipeline on clean scenes of one unseen object: how often is it found?
+
+    python bench/single_object.py [--scenes 6] [--checkpoint PT] [--score-threshold 0.3]
+
+For each of the T-LESS objects 7, 8, 20, 26, 29 (never seen in training), renders
+``--scenes`` scenes with that object alone on a textured plane (no clutter, no occlusion,
+camera 0.6–0.7 m away, 35–55° above the plane), runs the shipped detector and the pose
+search, and prints per object: the share found within 10% of the diameter (AD{D|I}), the
+share where some returned hypothesis is within 10% (the ranking's ceiling), the recall of
+the visible corners (a detection whose apex lies within 8 px of a labelled apex) and the
+median control-point error of those detections.
+"""
+
+from __future__ import annotations
+
+import argparse
+import warnings
+
+import numpy as np
+
+from cornet.assets import TLESS_MODELS
+from cornet.corners import PERMUTATIONS
+from cornet.detector.infer import Detector
+from cornet.eval.metrics import add_symmetric
+from cornet.mesh import MeshWarning
+from cornet.pipeline import Target, run_image
+from cornet.symmetry import find_symmetries
+from cornet.synth.dataset import SceneMaker, SynthJob
+from cornet.synth.protocol import single_object_settings
+
+OBJECTS = (7, 8, 20, 26, 29)
+APEX_RADIUS_PX = 8.0
+
+
+def corner_recall(labelled: np.ndarray, detected: np.ndarray) -> tuple[int, list[float]]:
+    """Labelled corners (N, 7, 2) with a detection (D, 7, 2) at their apex, and those detections'
+    mean control-point errors (under the best of the three orderings)."""
+    errors = []
+    for truth in labelled:
+        if len(detected) == 0:
+            break
+        distance = np.linalg.norm(detected[:, 0] - truth[0], axis=1)
+        nearest = int(np.argmin(distance))
+        if distance[nearest] < APEX_RADIUS_PX:
+            errors.append(min(np.linalg.norm(detected[nearest][p] - truth, axis=1).mean() for p in PERMUTATIONS))
+    return len(errors), errors
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--scenes", type=int, default=6, help="scenes per object")
+    parser.add_argument("--checkpoint", help="detector checkpoint (default: the shipped one)")
+    parser.add_argument("--score-threshold", type=float, default=0.3)
+    args = parser.parse_args()
+    warnings.simplefilter("ignore", MeshWarning)
+    detector = Detector(args.checkpoint, score_threshold=args.score_threshold)
+    print(f"{'object':>6} {'found':>6} {'ceiling':>7} {'corner recall':>13} {'point error px':>14}")
+    totals = np.zeros(4)
+    all_errors: list[float] = []
+    for obj_id in OBJECTS:
+        found = ceiling = labelled = recalled = 0
+        errors: list[float] = []
+        for seed in range(args.scenes):
+            job = SynthJob(single_object_settings(obj_id, label_corners=True), images=1, seed=seed)
+            maker = SceneMaker(job, TLESS_MODELS)
+            scene = maker.make(0, 0)
+            model, truth, labels = maker.models[obj_id], scene.spec.objects[0], scene.labels[0]
+            target = Target(obj_id, model, maker.corners[obj_id])
+            result = run_image(scene.rgb, scene.spec.camera, [target], detector)
+            points = model.sample_points(1000, seed=0)
+            symmetries = find_symmetries(model).discrete
+            pose_errors = [
+                add_symmetric(h.pose.R, h.pose.t, truth.pose.R, truth.pose.t, points, symmetries) / model.diameter
+                for h in result.poses[obj_id]
+            ]
+            found += bool(pose_errors) and pose_errors[0] < 0.1
+            ceiling += any(e < 0.1 for e in pose_errors)
+            positives = labels.points[labels.positive]
+            hits, hit_errors = corner_recall(positives, result.detections.points)
+            labelled, recalled = labelled + len(positives), recalled + hits
+            errors += hit_errors
+        n = args.scenes
+        median = float(np.median(errors)) if errors else float("nan")
+        print(f"{obj_id:>6} {found / n:>6.0%} {ceiling / n:>7.0%} {recalled / max(labelled, 1):>13.0%} {median:>14.1f}")
+        totals += (found, ceiling, labelled, recalled)
+        all_errors += errors
+    n = args.scenes * len(OBJECTS)
+    median = float(np.median(all_errors)) if all_errors else float("nan")
+    print(
+        f"{'all':>6} {totals[0] / n:>6.0%} {totals[1] / n:>7.0%} {totals[3] / max(totals[2], 1):>13.0%} {median:>14.1f}"
+    )
+
+
+if __name__ == "__main__":
+    main()
