@@ -29,7 +29,7 @@ def test_demo_runs_end_to_end_on_a_small_image(tmp_path, capsys):
 def test_shipped_detector_and_pose_search_find_unseen_objects_alone_in_clean_scenes():
     # The scenes of bench/single_object.py: six per object. The shipped detector's control
     # points are rough (median error 14 px there), so the pipeline finds an unseen object in
-    # few of them: 4 of the 30 when this test was written (broken, it finds none).
+    # few of them: 4 of the 30 when this test was written.
     detector = Detector()
     found = []
     for obj_id in (7, 8, 20, 26, 29):
