@@ -297,8 +297,8 @@ def train(settings: TrainSettings, resume: bool = False, progress: bool = True) 
                     "seconds": round(time.perf_counter() - started, 1),
                     "lr": settings.lr * factor,
                 }
-                row.update({name: round(float(losses[name]), 5) for name in LOSS_NAMES})
-                row["loss"] = round(float(loss), 5)
+                row.update({name: round(losses[name].item(), 5) for name in LOSS_NAMES})
+                row["loss"] = round(loss.item(), 5)
                 _append_csv(run / "train_log.csv", row)
                 if bar:
                     bar.update(1)
