@@ -1,6 +1,6 @@
 """The whole pipeline on clean scenes of one unseen object: how often is it found?
 
-    python bench/single_object.py [--scenes 6] [--checkpoint PT] [--score-threshold 0.3]
+    python bench/single_object.py [--scenes 12] [--checkpoint PT] [--score-threshold 0.3]
 
 For each of the T-LESS objects 7, 8, 20, 26, 29 (never seen in training), renders
 ``--scenes`` scenes with that object alone on a textured plane (no clutter, no occlusion,
@@ -48,7 +48,7 @@ def corner_recall(labelled: np.ndarray, detected: np.ndarray) -> tuple[int, list
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--scenes", type=int, default=6, help="scenes per object")
+    parser.add_argument("--scenes", type=int, default=12, help="scenes per object")
     parser.add_argument("--checkpoint", help="detector checkpoint (default: the shipped one)")
     parser.add_argument("--score-threshold", type=float, default=0.3)
     args = parser.parse_args()

@@ -35,9 +35,12 @@ from cornet.pose.score import masks_in_image, score_poses
 @dataclass(frozen=True)
 class PoseSettings:
     spacing: float = 20.0
-    inlier_tolerance: float = 0.25
-    apex_weight: float = 1.0  # how much more the apex counts than each other control point
-    refine_schedule: tuple[float, ...] = (1.0, 1.0)  # inlier tolerance factors of the refinement rounds
+    inlier_tolerance: float = 0.3
+    # How much more the apex counts than each other control point: the shipped detector places
+    # apexes to a few pixels and the six other points to ~14 px. With these three settings
+    # bench/single_object.py finds 12% of 60 clean scenes, against 7% with (0.25, 1, (1, 1)).
+    apex_weight: float = 3.0
+    refine_schedule: tuple[float, ...] = (3.0, 2.0, 1.5, 1.0)  # inlier tolerance factors of the refinement rounds
     min_inliers: int = 1
     cluster_angle_deg: float = 10.0
     cluster_distance: float = 0.05  # × diameter
