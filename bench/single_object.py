@@ -60,6 +60,7 @@ def main() -> None:
     for obj_id in OBJECTS:
         found = ceiling = labelled = recalled = 0
         errors: list[float] = []
+        symmetries = None
         for seed in range(args.scenes):
             job = SynthJob(single_object_settings(obj_id, label_corners=True), images=1, seed=seed)
             maker = SceneMaker(job, TLESS_MODELS)
@@ -67,8 +68,8 @@ def main() -> None:
             model, truth, labels = maker.models[obj_id], scene.spec.objects[0], scene.labels[0]
             target = Target(obj_id, model, maker.corners[obj_id])
             result = run_image(scene.rgb, scene.spec.camera, [target], detector)
-            points = model.sample_points(1000, seed=0)
-            symmetries = find_symmetries(model).discrete
+            if symmetries is None:  # the same model in every scene of this object
+                points, symmetries = model.sample_points(1000, seed=0), find_symmetries(model).discrete
             pose_errors = [
                 add_symmetric(h.pose.R, h.pose.t, truth.pose.R, truth.pose.t, points, symmetries) / model.diameter
                 for h in result.poses[obj_id]

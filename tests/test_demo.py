@@ -33,6 +33,7 @@ def test_shipped_detector_and_pose_search_find_unseen_objects_alone_in_clean_sce
     detector = Detector()
     found = []
     for obj_id in (7, 8, 20, 26, 29):
+        symmetries = None
         for seed in range(12):
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore", MeshWarning)
@@ -43,9 +44,10 @@ def test_shipped_detector_and_pose_search_find_unseen_objects_alone_in_clean_sce
             poses = result.poses[obj_id]
             if not poses:
                 continue
-            points = model.sample_points(1000, seed=0)
+            if symmetries is None:  # the same model in every scene of this object
+                points, symmetries = model.sample_points(1000, seed=0), find_symmetries(model).discrete
             best = poses[0].pose
-            error = add_symmetric(best.R, best.t, truth.pose.R, truth.pose.t, points, find_symmetries(model).discrete)
+            error = add_symmetric(best.R, best.t, truth.pose.R, truth.pose.t, points, symmetries)
             if error < 0.1 * model.diameter:
                 found.append((obj_id, seed))
     assert len(found) >= 5, found
