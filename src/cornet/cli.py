@@ -340,13 +340,12 @@ def _run_train(args) -> int:
         from cornet.data.corner_dataset import read_corner_samples
         from cornet.detector.checkpoint import load_model
         from cornet.detector.infer import DEFAULT_CHECKPOINT
-        from cornet.detector.model import DetectorConfig
         from cornet.detector.train import evaluate
 
         if not args.val:
             raise CornetError("--eval-only needs at least one --val dataset")
         checkpoint = args.checkpoint or DEFAULT_CHECKPOINT
-        model, payload = load_model(checkpoint, args.device, DetectorConfig.nms_threshold)
+        model, payload = load_model(checkpoint, args.device)
         print(f"{checkpoint}: step {payload.get('step', '?')}, spacing {payload['spacing']} mm")
         print("| set | corners | AP50 | recall | median point error (px) | p90 point error (px) |")
         print("|---|---|---|---|---|---|")

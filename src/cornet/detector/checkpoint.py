@@ -78,17 +78,15 @@ def detector_config(payload: dict) -> DetectorConfig:
 
 
 def load_model(
-    path: str | Path, device: str = "cpu", nms_threshold: float | None = None
+    path: str | Path, device: str = "cpu", nms_threshold: float = DetectorConfig.nms_threshold
 ) -> tuple[torch.nn.Module, dict]:
     """The model of a checkpoint, in eval mode and float32, and the checkpoint's dict.
 
     ``nms_threshold`` replaces the box IoU of non-maximum suppression stored in the checkpoint
-    (a post-processing choice, not part of what was learnt).
+    (a post-processing choice, not part of what was learnt: older checkpoints hold 0.4).
     """
     payload = read_checkpoint(path)
-    config = detector_config(payload)
-    if nms_threshold is not None:
-        config = dataclasses.replace(config, nms_threshold=nms_threshold)
+    config = dataclasses.replace(detector_config(payload), nms_threshold=nms_threshold)
     model = build_model(config, pretrained_backbone=False)
     state = {k: v.float() if v.is_floating_point() else v for k, v in payload["model"].items()}
     try:
