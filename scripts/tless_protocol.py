@@ -33,7 +33,12 @@ def main() -> int:
     out = Path(args.out)
     dataset = out / "dataset"
     make_protocol_dataset(dataset, TLESS_MODELS, images=args.images, seed=args.seed, workers=args.workers)
-    command = ["eval", "--dataset", str(dataset), "--split", SPLIT, "--out", str(out), "--workers", str(args.workers)]
+    # The scenes stand in for T-LESS's, so they are scored by T-LESS's conventions (ADI for
+    # every object). T-LESS's models_eval/ are evenly resampled meshes, which this dataset
+    # lacks (its models are the CAD files, whose vertices crowd on fillets): points spread
+    # evenly over the surface stand in for them.
+    command = ["eval", "--dataset", str(dataset), "--split", SPLIT, "--out", str(out), "--workers", str(args.workers),
+               "--dataset-name", "tless", "--points", "sampled"]  # fmt: skip
     if args.checkpoint:
         command += ["--checkpoint", args.checkpoint]
     return cornet(command)

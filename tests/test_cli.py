@@ -116,9 +116,23 @@ def test_eval_command_scores_a_results_csv(tmp_path, capsys):
     synthesize(tmp_path / "data", job, TLESS_MODELS, workers=1, progress=False)
     dataset = BopDataset(tmp_path / "data", "test_primesense")
     estimates = [Estimate(0, r.im_id, 29, 1.0, r.gts[0].pose, 0.1) for r in dataset.images(0)]
-    write_results(tmp_path / "exact.csv", estimates)
+    # Rows of a scene the dataset lacks, and of a target outside --targets, as in a whole-dataset CSV.
+    elsewhere = [Estimate(7, 0, 29, 1.0, estimates[0].pose, 0.1), Estimate(0, 0, 19, 1.0, estimates[0].pose, 0.1)]
+    write_results(tmp_path / "exact.csv", estimates + elsewhere)
     code = main(["eval", "--dataset", str(tmp_path / "data"), "--results", str(tmp_path / "exact.csv"),
-                 "--out", str(tmp_path / "report"), "--overlays", "1"])  # fmt: skip
+                 "--out", str(tmp_path / "report"), "--overlays", "1", "--targets", "0:29,7:29"])  # fmt: skip
     assert code == 0
-    assert "| 00: 29 | 100.0 | 100.0 | 100.0 | 100.0 |" in capsys.readouterr().out
+    out = capsys.readouterr().out
+    # per image: 2 images, all right and detected; per instance: 2 instances, the same.
+    assert "| 00: 29 | 2 | 100.0 | 100.0 | 100.0 | 100.0 | 2 | 100.0 | 100.0 | 100.0 | 100.0 | 100.0 |" in out
+    assert "1 of 4 rows" in out and "outside --targets" in out  # the object-19 row
+    (skipped,) = [line for line in out.splitlines() if line.startswith("skipped")]
+    assert "07: 29 (no scene 7" in skipped
     assert (tmp_path / "report" / "table.csv").exists() and any((tmp_path / "report" / "overlays").iterdir())
+
+
+def test_eval_help_shows_percent_signs_once(capsys):
+    with pytest.raises(SystemExit):
+        main(["eval", "--help"])
+    text = " ".join(capsys.readouterr().out.split())
+    assert "10/20/30% of the diameter" in text and "%%" not in text

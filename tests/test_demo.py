@@ -23,7 +23,14 @@ def test_demo_runs_end_to_end_on_a_small_image(tmp_path, capsys):
         assert (tmp_path / name).stat().st_size > 0
     data = json.loads((tmp_path / "poses.json").read_text())
     assert data["camera"]["width"] == 360 and set(data["seconds"]) == {"scene", "detection", "poses"}
-    assert "new objects within 10% of their diameter" in capsys.readouterr().out
+    out = capsys.readouterr().out
+    assert "new objects correct (within 10% of their diameter)" in out
+    # "correct" is said only of poses under 10% of the diameter, with the error beside it.
+    for report in reports:
+        assert report.correct == (report.error < 0.1 * report.diameter)
+        verdict = "yes" if report.correct else "no"
+        assert any(line.startswith(f"| {report.obj_id} | {verdict}") and f"{report.error:.1f}" in line
+                   for line in out.splitlines())  # fmt: skip
 
 
 def test_shipped_detector_and_pose_search_find_unseen_objects_alone_in_clean_scenes():

@@ -7,16 +7,18 @@ import shutil
 
 import numpy as np
 import pytest
+import trimesh
 
 from cornet.assets import TLESS_MODELS
 from cornet.data.bop import BopDataset
 from cornet.eval.bop_results import Estimate, read_results, write_results
+from cornet.eval.conventions import ad_convention
 from cornet.eval.metrics import add, adi, mask_iou, mspd, mssd, vsd
 from cornet.eval.report import target_rows, write_report
-from cornet.eval.score import average_recalls, score_estimates
+from cornet.eval.score import average_recalls, evaluation_points, score_estimates
 from cornet.geometry import Pose, axis_angle_to_matrix
 from cornet.io import InputError
-from cornet.mesh import box_mesh
+from cornet.mesh import box_mesh, read_vertices
 from cornet.synth.dataset import SynthJob, synthesize
 from cornet.synth.scene import SceneSettings
 
@@ -101,20 +103,23 @@ def test_written_and_scored_csv_gives_the_expected_recall(test_set, tmp_path):
     path = write_results(tmp_path / "method_tless-test.csv", estimates)
     back = read_results(path)
     assert len(back) == 4 and np.allclose(back[2].pose.t, estimates[2].pose.t, atol=1e-4)
-    results = score_estimates(test_set, back, [(0, 26)], min_visib=0.0)
-    assert len(results) == 4
-    (row,) = target_rows(results, [(0, 26)])
-    assert row.ad_all == (50.0, 100.0, 100.0)  # the shifted two: wrong at 10%, right at 20% and 30%
+    scores = score_estimates(test_set, back, [(0, 26)], min_visib=0.0)
+    assert len(scores.instances) == 4 and len(scores.images) == 4
+    (row,) = target_rows(scores, [(0, 26)])
+    assert row.per_instance.ad_all == (50.0, 100.0, 100.0)  # the shifted two: wrong at 10%, right at 20%, 30%
+    assert row.per_image.ad_all == (50.0, 100.0, 100.0)  # one instance per image: the same count
     # MSSD of a pure shift is the shift: the shifted two pass 7 of the 10 thresholds 0.05..0.5 (0.2 on).
-    assert average_recalls(results)["ar_mssd"] == pytest.approx(0.5 * 1.0 + 0.5 * 0.7)
-    markdown = write_report(tmp_path, results, [(0, 26)], "test")
-    assert "| 00: 26 |" in markdown and (tmp_path / "recall.png").stat().st_size > 1000
+    assert average_recalls(scores.instances)["ar_mssd"] == pytest.approx(0.5 * 1.0 + 0.5 * 0.7)
+    markdown = write_report(tmp_path, scores, [(0, 26)], "test")
+    assert "| 00: 26 | 4 |" in markdown and (tmp_path / "recall.png").stat().st_size > 1000
+    assert "IoU > 0.4" in markdown and "--symmetric auto" in markdown  # the caption states the conventions
 
 
 def test_missing_estimates_count_as_misses(test_set):
-    results = score_estimates(test_set, [], [(0, 26)], min_visib=0.0)
-    assert len(results) == 4 and not any(r.found for r in results)
-    assert average_recalls(results)["ar"] == 0.0
+    scores = score_estimates(test_set, [], [(0, 26)], min_visib=0.0)
+    assert len(scores.instances) == 4 and not any(r.found for r in scores.instances)
+    assert not any(r.found for r in scores.images)
+    assert average_recalls(scores.instances)["ar"] == 0.0
 
 
 def test_folder_that_is_not_a_bop_dataset_is_refused(tmp_path):
@@ -143,3 +148,90 @@ def test_bad_results_csv_is_refused(tmp_path):
     path.write_text("scene_id,im_id,obj_id,score,R,t,time\n1,2,3,0.5,1 0 0,0 0 0,0.1\n")
     with pytest.raises(InputError, match="line 2"):
         read_results(path)
+
+
+def _half_turn_estimates(dataset: BopDataset, obj_id: int) -> list[Estimate]:
+    """Each instance's pose turned 180° about the model's z: ADD ≈ 75% of T-LESS 26's diameter,
+    ADI ≈ 7% (the object is nearly, not exactly, symmetric: its symmetry finder sees none)."""
+    half_turn = axis_angle_to_matrix(np.array([0.0, 0.0, 1.0]), math.pi)
+    return [
+        Estimate(0, r.im_id, obj_id, 0.9, Pose(g.pose.R @ half_turn, g.pose.t), 0.1)
+        for r in dataset.images(0)
+        for g in r.gts
+        if g.obj_id == obj_id
+    ]
+
+
+def test_tless_objects_are_scored_with_adi_by_default_as_the_bop_toolkit_does(test_set, tmp_path):
+    tless = tmp_path / "tless"  # a folder named as BOP names T-LESS
+    shutil.copytree(test_set.root, tless)
+    dataset = BopDataset(tless, "test_primesense")
+    estimates = _half_turn_estimates(dataset, 26)
+    scores = score_estimates(dataset, estimates, [(0, 26)], min_visib=0.0)
+    assert scores.convention.name == "bop" and all(r.symmetric for r in scores.instances)
+    assert target_rows(scores, [(0, 26)])[0].per_instance.ad_all[0] == 100.0
+    geometry = score_estimates(dataset, estimates, [(0, 26)], min_visib=0.0, symmetric="auto")
+    assert not any(r.symmetric for r in geometry.instances)  # ADD: the half turn is wrong
+    assert target_rows(geometry, [(0, 26)])[0].per_instance.ad_all[0] == 0.0
+    listed = score_estimates(dataset, estimates, [(0, 26)], min_visib=0.0, symmetric="26")
+    assert target_rows(listed, [(0, 26)])[0].per_instance.ad_all[0] == 100.0
+    plain = score_estimates(dataset, estimates, [(0, 26)], min_visib=0.0, symmetric="none")
+    assert target_rows(plain, [(0, 26)])[0].per_instance.ad_all[0] == 0.0
+
+
+def test_symmetric_convention_choices_and_bad_values():
+    tless = ad_convention(None, "tless", lambda obj_id: False)
+    assert tless.name == "bop" and all(tless.is_symmetric(i) for i in range(1, 31))
+    lmo = ad_convention(None, "lmo", lambda obj_id: False)
+    assert [i for i in range(1, 16) if lmo.is_symmetric(i)] == [10, 11]
+    assert ad_convention(None, None, lambda obj_id: obj_id == 3).name == "auto"
+    with pytest.raises(InputError, match="not a dataset the BOP toolkit lists"):
+        ad_convention("bop", None, lambda obj_id: False)
+    with pytest.raises(InputError, match="--symmetric must be"):
+        ad_convention("7,x", "tless", lambda obj_id: False)
+
+
+@pytest.fixture(scope="module")
+def two_instance_set(tmp_path_factory):
+    out = tmp_path_factory.mktemp("eval2") / "pairs"
+    settings = SceneSettings(
+        objects=(29,), instances=(2, 2), primitives=(0, 0), occlusion="none", label_corners=False,
+    )  # fmt: skip
+    job = SynthJob(settings, images=3, seed=11, images_per_scene=3, split="test_primesense")
+    synthesize(out, job, TLESS_MODELS, workers=1, progress=False)
+    return BopDataset(out, "test_primesense")
+
+
+def test_per_image_and_per_instance_counts_differ_with_two_instances(two_instance_set):
+    dataset = two_instance_set
+    # One exact estimate per image, of its first instance: every image right, half the instances.
+    estimates = [
+        Estimate(0, r.im_id, 29, 0.9, next(g for g in r.gts if g.obj_id == 29).pose, 0.1) for r in dataset.images(0)
+    ]
+    scores = score_estimates(dataset, estimates, [(0, 29)], min_visib=0.0)
+    (row,) = target_rows(scores, [(0, 29)])
+    assert (row.images, row.instances) == (3, 6)
+    assert row.per_image.ad_detected[0] == 100.0 and row.per_image.detection == 100.0
+    assert row.per_instance.ad_all[0] == 50.0 and row.per_instance.detection == 50.0
+
+
+def test_targets_the_dataset_lacks_are_skipped_and_named(test_set):
+    scores = score_estimates(test_set, [], [(0, 26), (5, 26), (0, 99), (0, 19)], min_visib=0.0)
+    assert len(scores.skipped) == 2
+    assert "no scene 5" in scores.skipped[0] and "no model of object 99" in scores.skipped[1]
+    assert {r.obj_id for r in scores.instances} == {26, 19}
+
+
+def test_points_are_the_evaluation_models_vertices_and_models_eval_is_preferred(test_set, tmp_path):
+    copy = tmp_path / "with_eval"
+    shutil.copytree(test_set.root, copy)
+    dataset = BopDataset(copy, "test_primesense")
+    assert dataset.eval_models_dir == dataset.models_dir
+    assert len(evaluation_points(dataset, 26, "vertices", 0)) == len(read_vertices(dataset.model_path(26)))
+    assert len(evaluation_points(dataset, 26, "sampled", 500)) == 500
+    (copy / "models_eval").mkdir()
+    box = box_mesh((60, 40, 20))
+    trimesh.Trimesh(box.vertices, box.faces).export(copy / "models_eval" / "obj_000026.ply")
+    dataset = BopDataset(copy, "test_primesense")
+    assert dataset.eval_models_dir.name == "models_eval"
+    assert len(evaluation_points(dataset, 26, "vertices", 0)) == 8  # the box's corners

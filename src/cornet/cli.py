@@ -529,9 +529,11 @@ def _add_eval(sub) -> None:
         description=(
             "Run detection and pose estimation on the images of each SCENE:OBJ target of a BOP "
             "dataset (parallel, resumable: run it again to continue), write a BOP results CSV, "
-            "and score it: the paper's Table 1 (AD{D|I} at 10/20/30%% of the diameter, detection "
-            "rate at IoU > 0.4), BOP 2019 AR (MSSD, MSPD, VSD when depth exists), recall curves "
-            "and overlays. With --results, score any method's BOP CSV the same way."
+            "and score it: the paper's Table 1 (AD{D|I} at 10/20/30% of the diameter, detection "
+            "rate at IoU > 0.4, per image and per instance), BOP 2019 AR (MSSD, MSPD, VSD when depth "
+            "exists), recall curves and overlays. With --results, score any method's BOP CSV the same "
+            "way. AD{D|I} follows the BOP toolkit's conventions by default (on T-LESS every object "
+            "is scored with ADI; the points are the vertices of models_eval/); the report states them."
         ),
     )
     p.add_argument("--dataset", required=True, help="BOP dataset folder (e.g. a T-LESS download)")
@@ -541,7 +543,29 @@ def _add_eval(sub) -> None:
         help="SCENE:OBJ pairs, e.g. 2:7,3:8 (default: the paper's 12 T-LESS targets; "
         "with --results, every pair in the CSV)",
     )
-    p.add_argument("--results", help="score this BOP results CSV instead of running cornet")
+    p.add_argument(
+        "--results",
+        help="score this BOP results CSV instead of running cornet (rows outside --targets are ignored; "
+        "on a dataset with test_targets_bop19.json, only its images are scored unless --all-images)",
+    )
+    p.add_argument("--all-images", action="store_true", help="with --results: score every image of each target")
+    p.add_argument(
+        "--symmetric",
+        help="objects scored with ADI in AD{D|I}: bop (the BOP toolkit's list for the dataset), auto (objects "
+        "with symmetries), none (ADD for all) or ids such as 1,5,26 (default: bop for a dataset the toolkit "
+        "knows, else auto)",
+    )
+    p.add_argument(
+        "--dataset-name",
+        help="the BOP name of the dataset, e.g. tless, lmo, ycbv (default: the dataset folder's name)",
+    )
+    p.add_argument(
+        "--points",
+        choices=("vertices", "sampled"),
+        default="vertices",
+        help="points of ADD/ADI/MSSD/MSPD: the evaluation models' vertices, as BOP takes them, or 2000 "
+        "points sampled over the surface (default: %(default)s)",
+    )
     p.add_argument("--out", default="results", help="output folder (default: %(default)s)")
     p.add_argument("--checkpoint", help="detector checkpoint (default: the shipped one)")
     p.add_argument("--max-images", type=int, help="at most this many images per target, evenly spaced")
@@ -566,15 +590,20 @@ def _run_eval(args) -> int:
         parse_targets,
         run_evaluation,
     )
-    from cornet.eval.score import score_estimates
+    from cornet.eval.score import bop19_images, score_estimates
 
     out = Path(args.out)
     dataset = BopDataset(args.dataset, args.split)
     if args.results:
         estimates = read_results(args.results)
         targets = parse_targets(args.targets) if args.targets else sorted({(e.scene_id, e.obj_id) for e in estimates})
-        images = None
+        images = None if args.all_images else bop19_images(dataset)
         title = f"{Path(args.results).name} on {dataset.root.name}/{args.split}"
+        ignored = sum((e.scene_id, e.obj_id) not in set(targets) for e in estimates)
+        if ignored:
+            print(f"{ignored} of {len(estimates)} rows of {args.results} are outside --targets and not scored")
+        if images is not None:
+            print(f"scoring the images of {dataset.root / 'test_targets_bop19.json'} (--all-images: every image)")
     else:
         targets = parse_targets(args.targets) if args.targets else list(PAPER_TARGETS)
         tasks = image_tasks(dataset, targets, args.max_images)
@@ -590,9 +619,14 @@ def _run_eval(args) -> int:
             f"{len(entries)} images: {np.mean(detection):.2f} s detection + "
             f"{np.mean(seconds) - np.mean(detection):.2f} s poses per image (mean)"
         )
-    results = score_estimates(dataset, estimates, targets, images, min_visib=args.min_visib)
-    markdown = write_report(out, results, targets, title)
-    _write_overlays(out / "overlays", dataset, estimates, results, targets, args.overlays)
+    scores = score_estimates(
+        dataset, estimates, targets, images, min_visib=args.min_visib, symmetric=args.symmetric,
+        dataset_name=args.dataset_name, points=args.points,
+    )  # fmt: skip
+    if scores.skipped:
+        print(f"skipped {len(scores.skipped)} target(s): " + "; ".join(scores.skipped))
+    markdown = write_report(out, scores, targets, title)
+    _write_overlays(out / "overlays", dataset, estimates, scores.instances, targets, args.overlays)
     print(markdown)
     print(f"report -> {out / 'table.md'}, {out / 'table.csv'}, {out / 'recall.png'}, {out / 'overlays'}/")
     return 0
@@ -615,8 +649,10 @@ def _write_overlays(folder: Path, dataset, estimates, results, targets, per_targ
             estimate = best.get((scene_id, r.im_id, obj_id))
             if estimate is not None:
                 draw_pose(canvas, model, estimate.pose, record.camera, ESTIMATE_COLOR)
-            text = f"obj {obj_id}: AD{{D|I}} {100 * r.ad_di / r.diameter:.1f}% of diameter, IoU {r.iou:.2f}"
-            label(canvas, text if r.found else f"obj {obj_id}: not found", (8, 20))
+            share = 100 * r.ad_di / r.diameter
+            verdict = "correct" if share < 10 else "wrong"
+            text = f"obj {obj_id}: AD{{D|I}} {share:.1f}% of diameter ({verdict} at 10%), IoU {r.iou:.2f}"
+            label(canvas, text if r.found else f"obj {obj_id}: no estimate", (8, 20))
             write_image(folder / f"{scene_id:06d}_{r.im_id:06d}_obj{obj_id:06d}.png", canvas)
 
 

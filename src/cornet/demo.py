@@ -13,27 +13,34 @@ from pathlib import Path
 from cornet.assets import NEW_OBJECTS, TLESS_MODELS
 from cornet.detector.infer import Detector
 from cornet.draw import ESTIMATE_COLOR, GT_COLOR, draw_detections, draw_pose, label
+from cornet.eval.conventions import ad_convention
 from cornet.eval.metrics import add, adi, mask_iou
 from cornet.io import write_image, write_json
 from cornet.mesh import MeshWarning
 from cornet.pipeline import Target, run_image
 from cornet.render import get_renderer
-from cornet.symmetry import find_symmetries
 from cornet.synth.dataset import SceneMaker, SynthJob
 from cornet.synth.scene import SceneSettings
+
+CORRECT_SHARE = 0.1  # AD{D|I} below this fraction of the diameter is a correct pose
 
 
 @dataclass(frozen=True)
 class ObjectReport:
     obj_id: int
-    found: bool
-    error: float  # AD{D|I}, mm
+    estimated: bool  # the search returned a pose (right or wrong)
+    error: float  # AD{D|I} of the best pose, mm (inf without one)
     metric: str  # "ADD" or "ADI"
     diameter: float
     iou: float
     seconds: float
     inliers: int
     score: float
+
+    @property
+    def correct(self) -> bool:
+        """AD{D|I} below 10% of the diameter."""
+        return self.error < CORRECT_SHARE * self.diameter
 
 
 def demo_settings(image_scale: float = 1.0) -> SceneSettings:
@@ -69,14 +76,15 @@ def run_demo(
     targets = [Target(i, maker.models[i], maker.corners[i]) for i in NEW_OBJECTS]
     result = run_image(scene.rgb, camera, targets, detector)
 
+    # T-LESS's convention, as `cornet eval` applies it: every object is scored with ADI.
+    convention = ad_convention("bop", "tless")
     reports, poses_json = [], []
     canvas = draw_detections(scene.rgb, result.detections)
     for target in targets:
         model = target.model
         truth = next(o for o in scene.spec.objects if o.obj_id == target.obj_id)
         draw_pose(canvas, model, truth.pose, camera, GT_COLOR)
-        symmetries = find_symmetries(model)
-        symmetric = bool(symmetries.discrete or symmetries.continuous)
+        symmetric = convention.is_symmetric(target.obj_id)
         points = model.sample_points(2000, seed=0)
         hypotheses = result.poses[target.obj_id]
         if hypotheses:
@@ -111,12 +119,16 @@ def run_demo(
         },
     )  # fmt: skip
     print(f"scene made in {made:.1f} s; {len(result.detections)} corners detected in {result.detection_seconds:.2f} s")
-    print("| object | found | AD{D|I} (mm) | % of diameter | IoU | inliers | score | seconds |")
+    print(f"AD{{D|I}}: {convention.description}; 2000 points sampled over each model's surface")
+    print("| object | correct (AD{D|I} < 10% of diameter) | AD{D|I} (mm) | % of diameter | IoU | inliers | score |"
+          " seconds |")  # fmt: skip
     print("|---|---|---|---|---|---|---|---|")
     for r in reports:
-        share = 100 * r.error / r.diameter if r.found else float("inf")
-        print(f"| {r.obj_id} | {'yes' if r.found else 'no'} | {r.metric} {r.error:.1f} | {share:.1f} | {r.iou:.2f} |"
+        verdict = "yes" if r.correct else "no" if r.estimated else "no (no pose)"
+        share = 100 * r.error / r.diameter
+        print(f"| {r.obj_id} | {verdict} | {r.metric} {r.error:.1f} | {share:.1f} | {r.iou:.2f} |"
               f" {r.inliers} | {r.score:.2f} | {r.seconds:.2f} |")  # fmt: skip
-    correct = sum(r.found and r.error < 0.1 * r.diameter for r in reports)
-    print(f"{correct} of {len(reports)} new objects within 10% of their diameter -> {out}/overlay.png, poses.json")
+    correct = sum(r.correct for r in reports)
+    print(f"{correct} of {len(reports)} new objects correct (within 10% of their diameter) -> {out}/overlay.png, "
+          "poses.json")  # fmt: skip
     return reports

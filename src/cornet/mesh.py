@@ -222,6 +222,24 @@ def load_mesh(path: str | Path, scale: float | None = None, name: str | None = N
     return CadModel(vertices, np.asarray(mesh.faces), name=name or path.stem, path=path)
 
 
+def read_vertices(path: str | Path) -> np.ndarray:
+    """The vertices (V, 3) of a mesh file exactly as stored, duplicates kept: the points the
+    BOP toolkit evaluates ADD, ADI, MSSD and MSPD on (``load_mesh`` merges duplicates)."""
+    path = Path(path)
+    if not path.is_file():
+        raise MeshError(f"{path}: no such file")
+    try:
+        loaded = trimesh.load(path, process=False)
+    except Exception as error:  # trimesh raises many types for corrupt files
+        raise MeshError(f"{path}: cannot read it as a mesh ({type(error).__name__}: {error})") from None
+    if isinstance(loaded, trimesh.Scene):
+        loaded = trimesh.util.concatenate(list(loaded.dump())) if loaded.geometry else None
+    vertices = np.asarray(getattr(loaded, "vertices", np.empty((0, 3))), dtype=np.float64)
+    if len(vertices) == 0:
+        raise MeshError(f"{path}: holds no vertices")
+    return vertices
+
+
 def simplify(model: CadModel, cell: float) -> CadModel:
     """A coarser copy of ``model`` by vertex clustering on a grid of ``cell`` mm.
 

@@ -23,7 +23,7 @@ import numpy as np
 
 from cornet.geometry import Camera, Pose, nearest_rotation
 from cornet.io import InputError, read_image, read_json, write_image, write_json
-from cornet.mesh import CadModel, ModelInfo, load_mesh
+from cornet.mesh import CadModel, ModelInfo, load_mesh, read_vertices
 
 MODEL_FOLDERS = ("models", "models_cad", "models_eval")
 
@@ -220,12 +220,30 @@ class BopDataset:
         }
         return sorted(ids)
 
-    def model_path(self, obj_id: int) -> Path:
+    def model_path(self, obj_id: int, folder: Path | None = None) -> Path:
+        folder = folder or self.models_dir
         for name in (f"obj_{obj_id:06d}.ply", f"obj_{obj_id:02d}.ply"):
-            path = self.models_dir / name
+            path = folder / name
             if path.exists():
                 return path
-        raise InputError(f"{self.models_dir}: no model file for object {obj_id} (obj_{obj_id:06d}.ply)")
+        raise InputError(f"{folder}: no model file for object {obj_id} (obj_{obj_id:06d}.ply)")
+
+    @functools.cached_property
+    def eval_models_dir(self) -> Path:
+        """Where BOP's evaluation takes its models from: models_eval/ when the dataset has it
+        (evenly resampled meshes), else the models folder."""
+        folder = self.root / "models_eval"
+        return folder if any(folder.glob("obj_*.ply")) else self.models_dir
+
+    def eval_vertices(self, obj_id: int) -> np.ndarray:
+        """(V, 3) vertices of the evaluation model as stored: BOP's points for ADD, ADI, MSSD, MSPD."""
+        return read_vertices(self.model_path(obj_id, self.eval_models_dir))
+
+    def eval_diameter(self, obj_id: int) -> float:
+        """The evaluation models' diameter: their models_info.json's, else the model's own."""
+        path = self.eval_models_dir / "models_info.json"
+        infos = read_models_info(path) if path.exists() else self.models_info
+        return infos[obj_id].diameter if obj_id in infos else self.model(obj_id).diameter
 
     def model(self, obj_id: int) -> CadModel:
         if obj_id not in self._models:

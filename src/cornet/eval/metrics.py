@@ -1,14 +1,26 @@
 """Pose error functions, as plain functions of poses and model points (BOP toolkit style).
 
-All distances in mm (pixels for MSPD); ``pts`` are model points (N, 3); poses are (R, t)
-with x_cam = R x + t. Symmetries are 4×4 transforms S (model frame) such that the model
-looks the same under S; the identity is added where a function needs the full set.
+All distances in mm (pixels for MSPD and proj); ``pts`` are model points (N, 3); poses are
+(R, t) with x_cam = R x + t. Symmetries are 4×4 transforms S (model frame) such that the
+model looks the same under S; the identity is added where a function needs the full set.
+
+These reproduce ``bop_toolkit_lib.pose_error`` (``add``, ``adi``, ``mssd``, ``mspd``, ``re``,
+``te``, ``proj``) and ``misc.get_symmetry_transformations`` to 1e-6 relative on the BOP
+toolkit's own output (``tests/test_eval_bop_reference.py``), given the same points: BOP
+evaluates on the vertices of the ``models_eval`` meshes, as stored in the file.
 """
 
 from __future__ import annotations
 
+import math
+from collections.abc import Sequence
+
 import numpy as np
 from scipy.spatial import cKDTree
+
+# BOP 2019's discretisation of continuous symmetries: the model point farthest from the axis
+# moves at most this fraction of the diameter between two consecutive sampled rotations.
+MAX_SYM_DISC_STEP = 0.01
 
 
 def transform(pts: np.ndarray, R: np.ndarray, t: np.ndarray) -> np.ndarray:
@@ -26,6 +38,39 @@ def adi(R_est, t_est, R_gt, t_gt, pts: np.ndarray) -> float:
     estimated = transform(pts, R_est, t_est)
     distances, _ = cKDTree(estimated).query(transform(pts, R_gt, t_gt), k=1)
     return float(distances.mean())
+
+
+def symmetry_transforms(
+    discrete: Sequence[np.ndarray],
+    continuous: Sequence[tuple[np.ndarray, np.ndarray]],
+    max_sym_disc_step: float = MAX_SYM_DISC_STEP,
+) -> list[np.ndarray]:
+    """Every symmetry transform of a model as BOP's evaluation expands them: the identity, the
+    discrete ones, each composed with a continuous rotation sampled every 2π / ceil(π / step).
+
+    Args:
+        discrete: (4, 4) transforms, as models_info.json's ``symmetries_discrete``.
+        continuous: (axis (3,), offset (3,)) pairs, as its ``symmetries_continuous``.
+        max_sym_disc_step: fraction of the diameter; 0.01 gives 315 rotations per axis.
+
+    Returns:
+        (4, 4) transforms, the identity first.
+    """
+    from cornet.geometry import axis_angle_to_matrix
+
+    base = with_identity(list(discrete))
+    if not continuous:
+        return base
+    steps = math.ceil(math.pi / max_sym_disc_step)
+    rotations = []
+    for axis, offset in continuous:
+        offset = np.asarray(offset, float).reshape(3)
+        for k in range(1, steps):
+            C = np.eye(4)
+            C[:3, :3] = axis_angle_to_matrix(np.asarray(axis, float), 2.0 * math.pi * k / steps)
+            C[:3, 3] = offset - C[:3, :3] @ offset  # a rotation about the axis through ``offset``
+            rotations.append(C)
+    return [*base, *(C @ D for D in base for C in rotations)]
 
 
 def with_identity(symmetries: list[np.ndarray]) -> list[np.ndarray]:
@@ -50,26 +95,31 @@ def mssd(R_est, t_est, R_gt, t_gt, pts: np.ndarray, symmetries: list[np.ndarray]
     """Maximum Symmetry-aware Surface Distance (BOP 2019): min over S of the max distance."""
     estimated = transform(pts, R_est, t_est)
     best = np.inf
-    for S in with_identity(symmetries):
-        truth = transform(pts, np.asarray(R_gt) @ S[:3, :3], np.asarray(R_gt) @ S[:3, 3] + np.asarray(t_gt).reshape(3))
-        best = min(best, float(np.linalg.norm(estimated - truth, axis=1).max()))
+    for R, t in symmetric_poses(R_gt, t_gt, symmetries):
+        best = min(best, float(np.linalg.norm(estimated - transform(pts, R, t), axis=1).max()))
     return best
 
 
 def mspd(R_est, t_est, R_gt, t_gt, K: np.ndarray, pts: np.ndarray, symmetries: list[np.ndarray]) -> float:
     """Maximum Symmetry-aware Projection Distance (BOP 2019), pixels."""
-
-    def projected(R, t):
-        cam = transform(pts, R, t)
-        uv = cam[:, :2] / cam[:, 2:3]
-        return uv @ np.asarray(K)[:2, :2].T + np.asarray(K)[:2, 2]
-
-    estimated = projected(R_est, t_est)
+    estimated = _projected(pts, R_est, t_est, K)
     best = np.inf
-    for S in with_identity(symmetries):
-        truth = projected(np.asarray(R_gt) @ S[:3, :3], np.asarray(R_gt) @ S[:3, 3] + np.asarray(t_gt).reshape(3))
-        best = min(best, float(np.linalg.norm(estimated - truth, axis=1).max()))
+    for R, t in symmetric_poses(R_gt, t_gt, symmetries):
+        best = min(best, float(np.linalg.norm(estimated - _projected(pts, R, t, K), axis=1).max()))
     return best
+
+
+def proj(R_est, t_est, R_gt, t_gt, K: np.ndarray, pts: np.ndarray) -> float:
+    """Mean 2D distance between the model points projected at the two poses, pixels (no
+    symmetry: BOP's ``proj``, the "2D projection" error of Brachmann et al. 2016)."""
+    return float(np.linalg.norm(_projected(pts, R_est, t_est, K) - _projected(pts, R_gt, t_gt, K), axis=1).mean())
+
+
+def _projected(pts: np.ndarray, R, t, K: np.ndarray) -> np.ndarray:
+    """(N, 2) pixel coordinates of model points at pose (R, t): u = fx·X/Z + cx, v = fy·Y/Z + cy."""
+    cam = transform(pts, R, t)
+    uv = cam[:, :2] / cam[:, 2:3]
+    return uv @ np.asarray(K)[:2, :2].T + np.asarray(K)[:2, 2]
 
 
 def rotation_error_deg(R_est, R_gt) -> float:
