@@ -6,12 +6,13 @@ import numpy as np
 import pytest
 from conftest import cylinder
 
-from cornet.corners import PERMUTATIONS, extract_corners
+from cornet.corners import extract_corners
 from cornet.errors import CornetError
 from cornet.eval.metrics import add_symmetric
-from cornet.geometry import Camera, GeometryError, Pose, axis_angle_to_matrix, project, random_rotation
+from cornet.geometry import Camera, GeometryError, Pose, axis_angle_to_matrix, random_rotation
 from cornet.pose import PoseSettings, estimate_poses
 from cornet.pose.score import score_poses
+from cornet.pose.simulate import facing_corners, noisy_detections, outlier_detections
 from cornet.render import RenderObject, TexturedPlane, get_renderer
 from cornet.symmetry import find_symmetries
 from cornet.synth.textures import random_texture
@@ -45,19 +46,15 @@ def _scene(model, pose: Pose, rng, textured: bool = True):
     return get_renderer().render([RenderObject(model, pose)], CAMERA, plane=plane)
 
 
-def _visible_detections(model, corners, pose: Pose, rng, noise: float, count: int) -> np.ndarray:
+def _visible_detections(model, corners, pose: Pose, rng, noise: float, count: int, arm_noise=None) -> np.ndarray:
     """Projected control points of corners facing the camera, noisy, in a random ordering each."""
-    points = corners.control_points(SPACING)
-    apex_cam = pose.apply(corners.apex)
-    facing = np.sum((corners.outward @ pose.R.T) * -apex_cam, axis=1) > 0.2 * np.linalg.norm(apex_cam, axis=1)
-    chosen = rng.permutation(np.flatnonzero(facing))[:count]
-    detected = project(points[chosen], pose, CAMERA) + rng.normal(0, noise, (len(chosen), 7, 2))
-    return np.stack([d[PERMUTATIONS[rng.integers(3)]] for d in detected])
+    chosen = rng.permutation(facing_corners(corners, pose))[:count]
+    arm_noise = noise if arm_noise is None else arm_noise
+    return noisy_detections(corners, chosen, pose, CAMERA, SPACING, rng, noise, arm_noise)
 
 
 def _outliers(rng, count: int) -> np.ndarray:
-    apex = rng.uniform([40, 40], [680, 500], (count, 1, 2))
-    return apex + rng.normal(0, 25, (count, 7, 2))
+    return outlier_detections(CAMERA, count, rng)
 
 
 def _random_pose(rng) -> Pose:
@@ -79,6 +76,22 @@ def test_recovers_the_pose_from_noisy_shuffled_detections_half_of_them_outliers(
         assert results, "no pose found"
         assert _add(model, results[0].pose, pose) < 0.02 * model.diameter
         assert results[0].inliers >= len(true) - 1
+
+
+@pytest.mark.parametrize("obj_id", [7, 8])
+def test_finds_the_pose_from_imprecise_detections_whose_arms_are_worse_than_their_apexes(tless_models, obj_id):
+    # Apexes to 3 px, arms to 8 px (σ), as many outliers: the 7-point rule alone found 63% of
+    # such scenes of the five unseen objects; the apex-led pool and the image refinement lift it.
+    model = tless_models[obj_id]
+    corners = extract_corners(model)
+    rng = np.random.default_rng(100 + obj_id)
+    for _ in range(2):
+        pose = _random_pose(rng)
+        image = _scene(model, pose, rng).rgb
+        true = _visible_detections(model, corners, pose, rng, noise=3.0, count=12, arm_noise=8.0)
+        detected = rng.permutation(np.concatenate([true, _outliers(rng, len(true))]))
+        results = estimate_poses(model, corners, detected, image, CAMERA, PoseSettings(spacing=SPACING))
+        assert results and _add(model, results[0].pose, pose) < 0.1 * model.diameter
 
 
 def test_a_single_visible_corner_still_gives_a_pose_near_the_truth(tless_models):

@@ -26,10 +26,26 @@ import numpy as np
 from cornet.corners import Corners
 from cornet.errors import CornetError
 from cornet.eval.metrics import mask_iou
-from cornet.geometry import Camera, Pose
+from cornet.geometry import Camera, Pose, rotation_angle
 from cornet.mesh import CadModel
+from cornet.pose.image_refine import ImageRefineSettings, refine_where_better
 from cornet.pose.ransac import Hypotheses, all_hypotheses, cluster_poses, match_detections, refine
-from cornet.pose.score import masks_in_image, score_poses
+from cornet.pose.score import image_gradients, masks_in_image, score_poses
+
+
+@dataclass(frozen=True)
+class MatchRule:
+    """When a detection is explained by a CAD corner under a pose (``ransac.match_detections``)."""
+
+    tolerance: float  # × the detection's size
+    apex_weight: float
+    arm_factor: float | None  # None: the weighted 7-point mean; else max(apex, arm_factor × arms)
+
+    def match(self, hypotheses, model_points, facing, detected, camera, tolerance: float | None = None):
+        return match_detections(
+            hypotheses, model_points, facing, detected, camera, tolerance or self.tolerance, self.apex_weight,
+            self.arm_factor,
+        )  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -40,6 +56,14 @@ class PoseSettings:
     # apexes to a few pixels and the six other points to ~14 px. With these three settings
     # bench/single_object.py finds 12% of 60 clean scenes, against 7% with (0.25, 1, (1, 1)).
     apex_weight: float = 3.0
+    # A second pool of hypotheses whose inliers lean on the apexes (ransac.match_detections):
+    # the apex within apex_tolerance × size, the arms within apex_tolerance / arm_factor.
+    # None: the 7-point rule alone. With simulated detections of T-LESS 7, 8, 20, 26, 29
+    # (bench/pose_noise.py, 3 scenes each) the two pools find 87% at noise (3, 8) px and 47%
+    # at (4, 14), against 73% and 0% for the 7-point pool alone.
+    arm_factor: float | None = 0.5
+    apex_tolerance: float = 0.4
+    apex_refine_weight: float = 3.0  # the apex's weight in the refinement of that pool
     refine_schedule: tuple[float, ...] = (3.0, 2.0, 1.5, 1.0)  # inlier tolerance factors of the refinement rounds
     min_inliers: int = 1
     cluster_angle_deg: float = 10.0
@@ -53,6 +77,15 @@ class PoseSettings:
     score_crop: tuple[int, int] = (160, 120)
     score_mesh_cell: float = 0.015  # × diameter: simplification of the rendered model
     orientation_score: bool = True
+    image_refine_top: int = 3  # best-ranked poses refined against the image's edges (0: none)
+    image_refine: ImageRefineSettings = field(default_factory=ImageRefineSettings)
+
+    def match_rules(self) -> list[MatchRule]:
+        """The rules whose hypothesis pools are searched; the last one counts the final inliers."""
+        rules = [MatchRule(self.inlier_tolerance, self.apex_weight, None)]
+        if self.arm_factor is not None:
+            rules.append(MatchRule(self.apex_tolerance, self.apex_refine_weight, self.arm_factor))
+        return rules
 
 
 @dataclass(frozen=True)
@@ -81,11 +114,12 @@ class StageTimes:
     inliers: float = 0.0
     refinement: float = 0.0
     scoring: float = 0.0
+    image_refinement: float = 0.0
     counts: dict = field(default_factory=dict)
 
     @property
     def total(self) -> float:
-        return self.pnp + self.inliers + self.refinement + self.scoring
+        return self.pnp + self.inliers + self.refinement + self.scoring + self.image_refinement
 
 
 def _check_detections(points: np.ndarray) -> np.ndarray:
@@ -96,6 +130,42 @@ def _check_detections(points: np.ndarray) -> np.ndarray:
     if len(bad):
         raise CornetError(f"detections {bad.tolist()} have non-finite (NaN or infinite) control points")
     return points
+
+
+def _refine_hypothesis(
+    single: Hypotheses, rule: MatchRule, settings: PoseSettings, model_points, corners: Corners, detected, camera
+) -> tuple[np.ndarray, np.ndarray]:
+    """Levenberg–Marquardt on the inliers of one hypothesis, coarse to fine: a pose from one
+    corner is rough, so its first matches are sought further away; each round tightens the
+    tolerance."""
+    R, t = single.R[0], single.t[0]
+    for factor in settings.refine_schedule:
+        tolerance = factor * rule.tolerance
+        current = Hypotheses(R[None], t[None], single.corner, single.detection, single.sigma)
+        found = rule.match(current, model_points, corners.outward, detected, camera, tolerance)
+        members = np.flatnonzero(found.inliers(tolerance)[0])
+        if len(members) == 0:
+            break
+        corner_ids, sigmas = found.corner[0, members], found.sigma[0, members]
+        R, t = refine(R, t, model_points, detected, members, corner_ids, sigmas, camera, rule.apex_weight)
+    return R, t
+
+
+def _distinct_best(poses: list[Pose], ranking: np.ndarray, count: int, angle_deg: float, distance: float) -> np.ndarray:
+    """Indices of the ``count`` best-ranked poses, each farther than (angle, distance) from
+    the better ones: the two pools of the search often reach one pose twice."""
+    chosen: list[int] = []
+    for k in np.argsort(-ranking, kind="stable"):
+        if len(chosen) >= count:
+            break
+        near = [
+            np.degrees(rotation_angle(poses[k].R, poses[c].R)) < angle_deg
+            and np.linalg.norm(poses[k].t - poses[c].t) < distance
+            for c in chosen
+        ]
+        if not any(near):
+            chosen.append(int(k))
+    return np.array(chosen, int)
 
 
 def estimate_poses(
@@ -139,61 +209,47 @@ def estimate_poses(
     times.counts["hypotheses"] = len(hypotheses)
 
     start = time.perf_counter()
-    matches = match_detections(
-        hypotheses, model_points, corners.outward, detected, camera, settings.inlier_tolerance, settings.apex_weight
-    )
-    inliers = matches.inliers(settings.inlier_tolerance)
-    counts = inliers.sum(axis=1)
-    # Ties in inliers are broken by the mean error, so the most precise pose leads a cluster.
-    mean_error = np.where(inliers, matches.error, 0).sum(axis=1) / np.maximum(counts, 1)
-    priority = counts - 0.5 * mean_error
-    keep = np.flatnonzero(counts >= settings.min_inliers)
-    keep = keep[np.argsort(-priority[keep], kind="stable")][: settings.max_clustered]
+    rules = settings.match_rules()
+    pools = []
+    for rule in rules:
+        matches = rule.match(hypotheses, model_points, corners.outward, detected, camera)
+        inliers = matches.inliers(rule.tolerance)
+        counts = inliers.sum(axis=1)
+        # Ties in inliers are broken by the mean error, so the most precise pose leads a cluster.
+        mean_error = np.where(inliers, matches.error, 0).sum(axis=1) / np.maximum(counts, 1)
+        priority = counts - 0.5 * mean_error
+        keep = np.flatnonzero(counts >= settings.min_inliers)
+        keep = keep[np.argsort(-priority[keep], kind="stable")][: settings.max_clustered]
+        pools.append((rule, keep, priority))
     times.inliers += time.perf_counter() - start
-    if len(keep) == 0:
+    if all(len(keep) == 0 for _, keep, _ in pools):
         return []
 
     start = time.perf_counter()
     diameter = model.diameter
-    clusters = cluster_poses(
-        hypotheses.R[keep],
-        hypotheses.t[keep],
-        priority[keep],
-        np.radians(settings.cluster_angle_deg),
-        settings.cluster_distance * diameter,
-        settings.max_refined,
-    )
-    representatives = keep[clusters]
-    rotations, translations = [], []
-    for h in representatives:
-        R, t = hypotheses.R[h], hypotheses.t[h]
-        # Coarse to fine: a pose from one corner is rough, so its first matches are sought
-        # further away; each refinement tightens the tolerance.
-        for factor in settings.refine_schedule:
-            tolerance = factor * settings.inlier_tolerance
-            single = Hypotheses(
-                R[None],
-                t[None],
-                hypotheses.corner[h : h + 1],
-                hypotheses.detection[h : h + 1],
-                hypotheses.sigma[h : h + 1],
-            )
-            found = match_detections(
-                single, model_points, corners.outward, detected, camera, tolerance, settings.apex_weight
-            )
-            members = np.flatnonzero(found.inliers(tolerance)[0])
-            if len(members) == 0:
-                break
-            corner_ids, sigmas = found.corner[0, members], found.sigma[0, members]
-            R, t = refine(R, t, model_points, detected, members, corner_ids, sigmas, camera, settings.apex_weight)
-        rotations.append(R)
-        translations.append(t)
-    refined = hypotheses.take(representatives)
+    rotations, translations, sources = [], [], []
+    for rule, keep, priority in pools:
+        if len(keep) == 0:
+            continue
+        clusters = cluster_poses(
+            hypotheses.R[keep],
+            hypotheses.t[keep],
+            priority[keep],
+            np.radians(settings.cluster_angle_deg),
+            settings.cluster_distance * diameter,
+            max(1, settings.max_refined // len(rules)),
+        )
+        for h in keep[clusters]:
+            R, t = _refine_hypothesis(hypotheses.take(np.array([h])), rule, settings, model_points, corners, detected,
+                                      camera)  # fmt: skip
+            rotations.append(R)
+            translations.append(t)
+            sources.append(h)
+    refined = hypotheses.take(np.array(sources))
     refined = Hypotheses(np.array(rotations), np.array(translations), refined.corner, refined.detection, refined.sigma)
-    refined_matches = match_detections(
-        refined, model_points, corners.outward, detected, camera, settings.inlier_tolerance, settings.apex_weight
-    )
-    refined_inliers = refined_matches.inliers(settings.inlier_tolerance)
+    final_rule = rules[-1]
+    refined_matches = final_rule.match(refined, model_points, corners.outward, detected, camera)
+    refined_inliers = refined_matches.inliers(final_rule.tolerance)
     refined_counts = refined_inliers.sum(axis=1)
     # Drop poses behind the camera or whose model centre projects outside the image.
     lo, hi = model.bounding_box
@@ -209,7 +265,7 @@ def estimate_poses(
     budget = settings.max_scored if refined_counts.max(initial=0) > 1 else settings.max_scored_single
     candidates = candidates[:budget]
     times.refinement += time.perf_counter() - start
-    times.counts["clusters"] = len(representatives)
+    times.counts["clusters"] = len(sources)
     times.counts["scored"] = len(candidates)
     if len(candidates) == 0:
         return []
@@ -217,14 +273,42 @@ def estimate_poses(
     start = time.perf_counter()
     poses = [Pose(refined.R[k], refined.t[k]) for k in candidates]
     scoring_model = model.simplified(settings.score_mesh_cell * diameter)
+    gradient = image_gradients(image) if image_gradient is None else image_gradient
     scores, masks, windows = score_poses(
-        scoring_model, poses, image, camera, settings.score_crop, settings.orientation_score, image_gradient
+        scoring_model, poses, image, camera, settings.score_crop, settings.orientation_score, gradient
     )
-    full_masks = masks_in_image(masks, windows, camera)
     # Rank by the image score, discounted for poses that explain fewer corners than the best:
     # between an object's pose and a near-symmetric one, the image barely differs.
     support = np.sqrt(refined_counts[candidates] / max(1, refined_counts[candidates].max()))
     ranking = scores * support
+    times.scoring += time.perf_counter() - start
+
+    start = time.perf_counter()
+    full_masks = masks_in_image(masks, windows, camera)
+    top = _distinct_best(poses, ranking, settings.image_refine_top, settings.cluster_angle_deg,
+                         settings.cluster_distance * diameter)  # fmt: skip
+    if len(top):
+        anchors = []
+        for k in top:
+            members = np.flatnonzero(refined_inliers[candidates[k]])
+            anchors.append((corners.apex[refined_matches.corner[candidates[k], members]], detected[members, 0]))
+        refined_poses, scores[top], replaced = refine_where_better(
+            model, [poses[k] for k in top], scores[top], image, gradient, camera, settings.image_refine,
+            settings.score_crop, settings.orientation_score, anchors, scoring_model,
+        )  # fmt: skip
+        for k, pose in zip(top, refined_poses, strict=True):
+            poses[k] = pose
+        moved = top[replaced]
+        if len(moved):  # their silhouettes, for the suppression below
+            _, moved_masks, moved_windows = score_poses(
+                scoring_model, [poses[k] for k in moved], image, camera, settings.score_crop,
+                settings.orientation_score, gradient,
+            )  # fmt: skip
+            full_masks[moved] = masks_in_image(moved_masks, moved_windows, camera)
+        ranking = scores * support
+    times.image_refinement += time.perf_counter() - start
+
+    start = time.perf_counter()
     order = np.argsort(-ranking, kind="stable")
     chosen: list[int] = []
     for k in order:

@@ -127,12 +127,16 @@ def match_detections(
     camera: Camera,
     tolerance: float,
     apex_weight: float = 1.0,
+    arm_factor: float | None = None,
 ) -> Matches:
     """Reproject every CAD corner under every hypothesis and match it to the detections.
 
-    The error of a (corner, detection) pair is the weighted mean distance of the 7 points
-    (the apex counting ``apex_weight`` times, the others once) divided by the detection's
-    size (the mean distance of M1..M6 to M0), minimised over {I, Σ1, Σ2}.
+    The error of a (corner, detection) pair is relative to the detection's size (the mean
+    distance of M1..M6 to M0): with ``arm_factor`` None, the weighted mean distance of the 7
+    points (the apex counting ``apex_weight`` times, the others once), minimised over
+    {I, Σ1, Σ2}; with an ``arm_factor`` f, max(apex distance, f × mean distance of the six
+    other points under the best of {I, Σ1, Σ2}): the apex must be close, the arms only
+    roughly right (a detector's arms are several times less precise than its apexes).
     Pairs whose apexes are further apart than 2 × tolerance × size are not compared.
 
     Args:
@@ -153,7 +157,7 @@ def match_detections(
         rows = slice(start, min(H, start + _CHUNK))
         _match_chunk(
             hypotheses.R[rows], hypotheses.t[rows], model_points, facing, detected, size, camera, tolerance,
-            weights, error[rows], best_corner[rows], best_sigma[rows],
+            weights, arm_factor, error[rows], best_corner[rows], best_sigma[rows],
         )  # fmt: skip
     return Matches(error, best_corner, best_sigma)
 
@@ -166,7 +170,7 @@ def point_weights(apex_weight: float) -> np.ndarray:
 
 
 def _match_chunk(
-    R, t, model_points, facing, detected, size, camera, tolerance, weights, error, best_corner, best_sigma
+    R, t, model_points, facing, detected, size, camera, tolerance, weights, arm_factor, error, best_corner, best_sigma
 ) -> None:
     """:func:`match_detections` for a slice of hypotheses, written into slices of its outputs."""
     K = camera.K
@@ -194,9 +198,16 @@ def _match_chunk(
     )
     valid = np.all(points[..., 2] > 1.0, axis=1)
     candidates = detected[d][:, _TABLE]  # (P, 3, 7, 2): each detection under each relabelling
-    distances = np.linalg.norm(candidates - projected[:, None], axis=3) @ weights  # (P, 3)
-    sigma = np.argmin(distances, axis=1)
-    relative = np.where(valid, distances[np.arange(len(h)), sigma] / size[d], np.inf)
+    point_distances = np.linalg.norm(candidates - projected[:, None], axis=3)  # (P, 3, 7)
+    if arm_factor is None:
+        distances = point_distances @ weights  # (P, 3)
+        sigma = np.argmin(distances, axis=1)
+        best = distances[np.arange(len(h)), sigma]
+    else:
+        arms = point_distances[..., 1:].mean(axis=2)  # (P, 3); the apex is the same under all three
+        sigma = np.argmin(arms, axis=1)
+        best = np.maximum(point_distances[:, 0, 0], arm_factor * arms[np.arange(len(h)), sigma])
+    relative = np.where(valid, best / size[d], np.inf)
     # The best pair per (hypothesis, detection): sort by error, the first occurrence wins.
     order = np.lexsort((relative, d, h))
     h, c, d, sigma, relative = h[order], c[order], d[order], sigma[order], relative[order]

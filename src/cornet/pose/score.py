@@ -38,7 +38,7 @@ class ScoreWindows:
     origin: np.ndarray  # (N, 2) full-image pixel of the crop's top-left corner
 
 
-def _strongest_gradient(channels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def strongest_gradient(channels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(gx, gy) of the channel with the largest gradient at each pixel; channels (H, W, C)."""
     gx = cv2.Sobel(channels, cv2.CV_32F, 1, 0, ksize=3)
     gy = cv2.Sobel(channels, cv2.CV_32F, 0, 1, ksize=3)
@@ -83,7 +83,7 @@ def gradient_score(
     if silhouette.sum() < 4:
         return 0.0
     channels = np.concatenate([normals, 2.0 * silhouette[..., None]], axis=2).astype(np.float32)
-    rx, ry = _strongest_gradient(channels)  # the 3×3 Sobel kernel smooths enough here
+    rx, ry = strongest_gradient(channels)  # the 3×3 Sobel kernel smooths enough here
     rendered = np.hypot(rx, ry)
     edges = rendered > 0.1 * rendered.max()
     if not edges.any():
@@ -100,7 +100,7 @@ def gradient_score(
 
 def image_gradients(image: np.ndarray) -> np.ndarray:
     """(H, W, 2) smoothed gradient (gx, gy) of the strongest colour channel of an RGB image."""
-    gx, gy = _strongest_gradient(image.astype(np.float32) / 255.0)
+    gx, gy = strongest_gradient(image.astype(np.float32) / 255.0)
     return np.dstack([cv2.GaussianBlur(gx, (0, 0), 1.0), cv2.GaussianBlur(gy, (0, 0), 1.0)])
 
 

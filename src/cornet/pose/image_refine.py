@@ -1,0 +1,272 @@
+"""Refinement of a pose against the image itself: the model's rendered contours and sharp
+edges are pulled onto the image's edges (RAPID-style correspondence lines).
+
+One round, at the current pose:
+
+1. the model is rendered (depth and camera-frame normals) in a window around its
+   projection; its edge pixels (silhouette and creases: the strongest gradient of normals and
+   silhouette, as the pose score uses) are sampled, each back-projected to a model point X_i
+   and given the 2D direction n_i across its edge;
+2. along the correspondence line u_i + s·n_i, s ∈ [−r, r] pixels, the image edge that runs
+   along the model's edge is sought: the largest |g_I · n_i| (g_I the smoothed image
+   gradient of ``cornet.pose.score.image_gradients``), weighted by a broad Gaussian in s
+   and located to a sub-pixel by a parabola; lines without a clear edge are left out;
+3. Gauss–Newton on the point-to-line distances n_i · (π(R X_i + t) − y_i), y_i = u_i + s_i n_i,
+   with Huber weights, over a 6-DOF twist of the pose.
+
+Rounds go from a wide search range to a narrow one (``ImageRefineSettings.search_px``), so
+a pose several degrees and centimetres off first moves as a whole, then settles.
+
+Edges fix a pose's depth only weakly (a millimetre of depth moves an outline by a fraction
+of a pixel), so a refined pose can drift where the image has misleading edges:
+:func:`refine_where_better` keeps a refined pose only where the gradient score
+(``cornet.pose.score``) says the image agrees better with it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from cornet.geometry import Camera, Pose
+from cornet.mesh import CadModel
+from cornet.pose.score import score_poses, score_windows, strongest_gradient
+from cornet.render import get_renderer
+
+
+@dataclass(frozen=True)
+class ImageRefineSettings:
+    search_px: tuple[float, ...] = (32.0, 24.0, 16.0, 10.0, 6.0, 4.0)  # half-length of the lines per round
+    crop: tuple[int, int] = (240, 180)  # rendering window, pixels (the model is scaled to fit)
+    max_points: int = 300  # correspondence lines per round
+    huber_px: float = 2.0
+    steps_per_round: int = 1  # Gauss–Newton steps on one set of correspondences
+    min_lines: int = 12  # fewer usable lines than this: stop (the pose is left as it is)
+
+
+@dataclass(frozen=True)
+class ContourPoints:
+    """Edge samples of a rendering: model points (N, 3), their image position (N, 2), the
+    unit direction across the edge (N, 2), full-image pixels, and how far inside the edge
+    each sample lies along that direction (N,): an outline sample is the centre of the
+    object's outermost pixel, half a (window) pixel inside the image edge."""
+
+    model_points: np.ndarray
+    image_points: np.ndarray
+    normals: np.ndarray
+    inset: np.ndarray
+
+
+def contour_points(
+    model: CadModel, pose: Pose, camera: Camera, crop: tuple[int, int], max_points: int, sharp_crease: float = np.inf
+) -> ContourPoints:
+    """Sample the silhouette and crease edges of ``model`` rendered at ``pose``."""
+    windows = score_windows(model, [pose], camera, crop)
+    window = windows.cameras[0]
+    depth, normals = get_renderer().render_depth_normals([model], [pose], [window])
+    depth, normals = depth[0], normals[0]
+    silhouette = (depth > 0).astype(np.float32)
+    channels = np.concatenate([normals, 2.0 * silhouette[..., None]], axis=2).astype(np.float32)
+    gx, gy = strongest_gradient(channels)
+    magnitude = np.hypot(gx, gy)
+    if magnitude.max() <= 0:
+        return ContourPoints(np.zeros((0, 3)), np.zeros((0, 2)), np.zeros((0, 2)), np.zeros(0))
+    # Edge pixels on the object's side, where the depth gives the model point: the outline
+    # and sharp creases (normals turning by more than ~40° across a pixel), not the soft
+    # shading of fillets, whose image edges are weak and shifted.
+    sx, sy = strongest_gradient(2.0 * silhouette)
+    outline = np.hypot(sx, sy) > 1.0
+    crease = magnitude > sharp_crease
+    ys, xs = np.nonzero((outline | crease) & (depth > 0))
+    if len(xs) > max_points:  # evenly along the pixel list: deterministic, spread over the outline
+        keep = np.linspace(0, len(xs) - 1, max_points).round().astype(int)
+        ys, xs = ys[keep], xs[keep]
+    z = depth[ys, xs].astype(np.float64)
+    rays = np.linalg.solve(window.K, np.stack([xs, ys, np.ones_like(xs)]).astype(np.float64))  # (3, N)
+    cam = (rays * z).T
+    model_points = (cam - pose.t) @ pose.R  # R^T (X_cam − t), row-wise
+    direction = np.stack([gx[ys, xs], gy[ys, xs]], axis=1).astype(np.float64)
+    direction /= np.maximum(np.linalg.norm(direction, axis=1, keepdims=True), 1e-12)
+    inset = np.where(outline[ys, xs], 0.5 / windows.scale[0], 0.0)
+    return ContourPoints(model_points, _project(model_points, pose, camera), direction, inset)
+
+
+def _project(points: np.ndarray, pose: Pose, camera: Camera) -> np.ndarray:
+    cam = pose.apply(points)
+    return cam[:, :2] / cam[:, 2:3] * [camera.fx, camera.fy] + [camera.cx, camera.cy]
+
+
+def search_edges(
+    gradient: np.ndarray, image_points: np.ndarray, normals: np.ndarray, half_range: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """Along each line u_i + s·n_i, |s| ≤ half_range, the offset of the strongest image edge
+    running across n_i, and its strength.
+
+    Args:
+        gradient: (H, W, 2) image gradient (gx, gy).
+        image_points: (N, 2); normals: (N, 2) unit.
+
+    Returns:
+        offsets (N,) pixels and strengths (N,) (|g · n| at the edge, 0 where none).
+    """
+    steps = np.arange(-np.ceil(half_range), np.ceil(half_range) + 1)
+    positions = image_points[:, None, :] + steps[None, :, None] * normals[:, None, :]  # (N, S, 2)
+    sampled = cv2.remap(
+        gradient.astype(np.float32),
+        positions[..., 0].astype(np.float32),
+        positions[..., 1].astype(np.float32),
+        cv2.INTER_LINEAR,
+        borderMode=cv2.BORDER_CONSTANT,
+        borderValue=0,
+    )  # (N, S, 2)
+    response = np.abs(np.einsum("nsk,nk->ns", sampled, normals))
+    prior = np.exp(-0.5 * (steps / max(half_range, 1.0)) ** 2)  # nearer edges win between equals
+    best = np.argmax(response * prior[None], axis=1)
+    rows = np.arange(len(best))
+    strength = response[rows, best]
+    # Sub-pixel: the vertex of the parabola through the best sample and its neighbours.
+    inner = (best > 0) & (best < len(steps) - 1)
+    left = response[rows, np.maximum(best - 1, 0)]
+    right = response[rows, np.minimum(best + 1, len(steps) - 1)]
+    curvature = left - 2 * strength + right
+    shift = np.where(inner & (curvature < 0), 0.5 * (left - right) / np.where(curvature < 0, curvature, -1), 0.0)
+    # At the ends of the line the edge may lie beyond it: no evidence.
+    strength = np.where(inner, strength, 0.0)
+    return steps[best] + np.clip(shift, -0.5, 0.5), strength
+
+
+def gauss_newton_step(
+    pose: Pose,
+    model_points: np.ndarray,
+    targets: np.ndarray,
+    normals: np.ndarray,
+    camera: Camera,
+    huber_px: float,
+) -> Pose:
+    """One Huber-weighted Gauss–Newton step on the point-to-line residuals
+    n_i · (π(R X_i + t) − y_i), over a twist (ω, v) about the points' centre c (camera
+    frame): p ← exp(ω)(p − c) + c + v. Turning about the object rather than the camera keeps
+    rotation and translation apart (a turn about the camera moves the object sideways)."""
+    cam = pose.apply(model_points)
+    centre = cam.mean(axis=0)
+    x, y, z = cam[:, 0], cam[:, 1], np.maximum(cam[:, 2], 1e-6)
+    projected = np.stack([camera.fx * x / z + camera.cx, camera.fy * y / z + camera.cy], axis=1)
+    residual = np.einsum("nk,nk->n", normals, projected - targets)
+    # dπ/dp (N, 2, 3), dp/d(ω, v) = [−[p]×, I] (N, 3, 6)
+    d_pi = np.zeros((len(cam), 2, 3))
+    d_pi[:, 0, 0] = camera.fx / z
+    d_pi[:, 0, 2] = -camera.fx * x / z**2
+    d_pi[:, 1, 1] = camera.fy / z
+    d_pi[:, 1, 2] = -camera.fy * y / z**2
+    rx, ry, rz = (cam - centre).T
+    d_p = np.zeros((len(cam), 3, 6))
+    d_p[:, 0, 1], d_p[:, 0, 2] = rz, -ry
+    d_p[:, 1, 0], d_p[:, 1, 2] = -rz, rx
+    d_p[:, 2, 0], d_p[:, 2, 1] = ry, -rx
+    d_p[:, :, 3:] = np.eye(3)
+    J = np.einsum("nk,nkj,njm->nm", normals, d_pi, d_p)  # (N, 6)
+    weights = np.where(np.abs(residual) <= huber_px, 1.0, huber_px / np.maximum(np.abs(residual), 1e-12))
+    JtW = J.T * weights
+    H = JtW @ J
+    # Marquardt's damping, relative to each parameter's own curvature: rotations (px/rad) and
+    # depth (px/mm, small) differ by orders of magnitude, so a damping shared by all would
+    # freeze the depth.
+    H += 1e-3 * np.diag(np.diag(H)) + 1e-9 * np.eye(6)
+    delta = -np.linalg.solve(H, JtW @ residual)
+    rotation = cv2.Rodrigues(delta[:3])[0]
+    return Pose(rotation @ pose.R, rotation @ (pose.t - centre) + centre + delta[3:])
+
+
+def refine_to_image(
+    model: CadModel,
+    pose: Pose,
+    gradient: np.ndarray,
+    camera: Camera,
+    settings: ImageRefineSettings = ImageRefineSettings(),
+) -> Pose:
+    """``pose`` moved so that the model's rendered edges lie on the image's edges.
+
+    Args:
+        model: the CAD model (a simplified copy renders faster and is enough).
+        pose: the starting pose, model to camera.
+        gradient: (H, W, 2) ``cornet.pose.score.image_gradients`` of the image.
+        camera: the image's camera.
+    """
+    for half_range in settings.search_px:
+        contour = contour_points(model, pose, camera, settings.crop, settings.max_points)
+        if len(contour.model_points) < settings.min_lines:
+            break
+        offsets, strength = search_edges(gradient, contour.image_points, contour.normals, half_range)
+        # Lines whose best edge is weak against the others' carry no evidence.
+        found = strength > 0.3 * np.percentile(strength, 75) if strength.any() else strength > 0
+        if found.sum() < settings.min_lines:
+            break
+        targets = contour.image_points + (offsets + contour.inset)[:, None] * contour.normals
+        targets = targets[found]
+        for _ in range(settings.steps_per_round):
+            pose = gauss_newton_step(
+                pose, contour.model_points[found], targets, contour.normals[found], camera, settings.huber_px
+            )
+    return pose
+
+
+# χ² with 6 degrees of freedom (a pose), 95%: how much worse a pose may explain its corners
+# than their own best fit before it contradicts them.
+_CHI2_6DOF_95 = 12.6
+
+
+def consistent_with_corners(
+    start: Pose, end: Pose, model_points: np.ndarray, image_points: np.ndarray, camera: Camera
+) -> bool:
+    """Whether ``end`` explains the corner apexes ``image_points`` (M, 2) of ``model_points``
+    (M, 3) about as well as ``start``, their least-squares pose, did: the growth of the
+    squared reprojection errors, in units of the apexes' noise (estimated from the median
+    error at ``start``), stays within what six degrees of freedom explain 95% of the time.
+    Apexes off by more than three times the noise at ``start`` (inliers by chance) are left out.
+    """
+    if len(model_points) == 0:
+        return True
+    before = np.linalg.norm(_project(model_points, start, camera) - image_points, axis=1)
+    after = np.linalg.norm(_project(model_points, end, camera) - image_points, axis=1)
+    sigma = max(float(np.median(before)) / 1.177, 0.25)  # the median of a 2D Gaussian's norm is 1.177 σ
+    kept = before < 3 * sigma * 1.177
+    return float(np.sum(after[kept] ** 2 - before[kept] ** 2)) / sigma**2 <= _CHI2_6DOF_95
+
+
+def refine_where_better(
+    model: CadModel,
+    poses: list[Pose],
+    scores: np.ndarray,
+    image: np.ndarray,
+    gradient: np.ndarray,
+    camera: Camera,
+    settings: ImageRefineSettings = ImageRefineSettings(),
+    crop: tuple[int, int] = (160, 120),
+    orientation: bool = True,
+    anchors: list[tuple[np.ndarray, np.ndarray]] | None = None,
+    scoring_model: CadModel | None = None,
+) -> tuple[list[Pose], np.ndarray, np.ndarray]:
+    """Refine each pose (:func:`refine_to_image`) and keep the result where its gradient score
+    beats the pose's ``scores`` (N,), computed with the same ``crop`` and ``orientation``, and
+    where it does not contradict the pose's ``anchors``: the (model points (M, 3), image
+    points (M, 2)) it was found from, the apexes of its inlier corners
+    (:func:`consistent_with_corners`). Where the corners were precise, they hold the pose
+    (edges fix depth weakly); where they were rough, the image is free to correct it.
+
+    ``model`` is refined against the image in full detail (a simplified mesh's outline is
+    off by its cell size, a bias the refinement would follow); ``scoring_model`` (default:
+    ``model``) is the one ``scores`` were computed with.
+
+    Returns:
+        the poses (N,), their scores (N,), and which were replaced (N,) bool.
+    """
+    moved = [refine_to_image(model, pose, gradient, camera, settings) for pose in poses]
+    moved_scores, _, _ = score_poses(scoring_model or model, moved, image, camera, crop, orientation, gradient)
+    better = moved_scores > np.asarray(scores)
+    for k, (start, end) in enumerate(zip(poses, moved, strict=True)):
+        if better[k] and anchors is not None:
+            better[k] = consistent_with_corners(start, end, *anchors[k], camera)
+    chosen = [m if b else p for p, m, b in zip(poses, moved, better, strict=True)]
+    return chosen, np.where(better, moved_scores, scores), better

@@ -1,0 +1,49 @@
+"""Simulated corner detections with known noise: the pose search measured apart from the
+detector (``bench/pose_noise.py`` and the pose tests).
+
+A simulated detection is a CAD corner's 7 control points projected at the true pose, with
+Gaussian noise (σ for the apex, another σ for the six other points), in one of the three
+cyclic orderings chosen at random, as a detector that cannot tell them apart would give.
+Outliers are detections where there is no corner: an apex anywhere in the image and arms
+in random directions.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from cornet.corners import PERMUTATIONS, Corners
+from cornet.geometry import Camera, Pose, project
+
+
+def facing_corners(corners: Corners, pose: Pose, cosine: float = 0.2) -> np.ndarray:
+    """Indices of the corners whose outward direction faces the camera (cos of the angle to
+    the line of sight above ``cosine``)."""
+    apex_cam = pose.apply(corners.apex)
+    toward = np.sum((corners.outward @ pose.R.T) * -apex_cam, axis=1)
+    return np.flatnonzero(toward > cosine * np.linalg.norm(apex_cam, axis=1))
+
+
+def noisy_detections(
+    corners: Corners,
+    chosen: np.ndarray,
+    pose: Pose,
+    camera: Camera,
+    spacing: float,
+    rng: np.random.Generator,
+    apex_sigma: float,
+    arm_sigma: float,
+) -> np.ndarray:
+    """(N, 7, 2) detections of the ``chosen`` corners: projected, noisy, randomly ordered."""
+    points = project(corners.control_points(spacing)[chosen], pose, camera)
+    sigma = np.array([apex_sigma] + [arm_sigma] * 6)[None, :, None]
+    points = points + rng.normal(0.0, 1.0, points.shape) * sigma
+    return np.stack([d[PERMUTATIONS[rng.integers(3)]] for d in points]) if len(points) else points
+
+
+def outlier_detections(camera: Camera, count: int, rng: np.random.Generator, spread: float = 25.0) -> np.ndarray:
+    """(count, 7, 2) detections of no corner: apexes uniform over the image (40 px margin),
+    the other points scattered around them by ``spread`` px."""
+    margin = 40.0
+    apex = rng.uniform([margin, margin], [camera.width - margin, camera.height - margin], (count, 1, 2))
+    return apex + rng.normal(0.0, spread, (count, 7, 2))

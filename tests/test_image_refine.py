@@ -1,0 +1,113 @@
+"""Refinement of a pose against the image's edges (``cornet.pose.image_refine``)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from cornet.eval.metrics import add_symmetric
+from cornet.geometry import Camera, Pose, axis_angle_to_matrix, random_rotation
+from cornet.pose.image_refine import (
+    contour_points,
+    gauss_newton_step,
+    refine_to_image,
+    refine_where_better,
+    search_edges,
+)
+from cornet.pose.score import image_gradients, score_poses
+from cornet.render import RenderObject, TexturedPlane, get_renderer
+from cornet.symmetry import find_symmetries
+from cornet.synth.textures import random_texture
+
+K = np.array([[1075.65, 0.0, 360.0], [0.0, 1073.9, 270.0], [0.0, 0.0, 1.0]])
+CAMERA = Camera(K, 720, 540)
+
+
+def _scene(model, rng, textured=True):
+    pose = Pose(random_rotation(rng), np.array([rng.uniform(-40, 40), rng.uniform(-30, 30), rng.uniform(650, 750)]))
+    plane = None
+    if textured:
+        plane = TexturedPlane(
+            random_texture(rng, 256), Pose(np.eye(3), [0.0, 0.0, pose.t[2] + 300]), size=(3000, 3000), repeat=4
+        )
+    image = get_renderer().render([RenderObject(model, pose)], CAMERA, plane=plane).rgb
+    return pose, image
+
+
+def _perturbed(pose: Pose, rng, degrees: float, share: float, diameter: float) -> Pose:
+    direction = rng.normal(size=3)
+    direction /= np.linalg.norm(direction)
+    R = axis_angle_to_matrix(rng.normal(size=3), np.radians(degrees)) @ pose.R
+    return Pose(R, pose.t + share * diameter * direction)
+
+
+def _error(model, a: Pose, b: Pose) -> float:
+    points = model.sample_points(1000, seed=0)
+    return add_symmetric(a.R, a.t, b.R, b.t, points, find_symmetries(model).discrete) / model.diameter
+
+
+def test_an_edge_across_a_line_is_found_at_its_offset():
+    # A vertical step edge at x = 100.5: gradient along x, peaking between columns 100 and 101.
+    image = np.zeros((60, 200, 3), np.uint8)
+    image[:, 101:] = 200
+    gradient = image_gradients(image)
+    points = np.array([[95.0, 30.0], [108.0, 20.0]])
+    normals = np.array([[1.0, 0.0], [-1.0, 0.0]])
+    offsets, strength = search_edges(gradient, points, normals, 10)
+    assert offsets == pytest.approx([5.5, 7.5], abs=0.3)
+    assert np.all(strength > 0)
+
+
+def test_gauss_newton_recovers_a_small_shift_from_exact_correspondences(tless_models):
+    model = tless_models[8]
+    pose = Pose(axis_angle_to_matrix([1.0, 0.5, 0.2], 1.0), np.array([10.0, -5.0, 700.0]))
+    contour = contour_points(model, pose, CAMERA, (240, 180), 300)
+    assert len(contour.model_points) > 100
+    start = Pose(axis_angle_to_matrix([0.0, 1.0, 0.0], np.radians(2)) @ pose.R, pose.t + [4.0, -3.0, 10.0])
+    current = start
+    for _ in range(5):  # the true image positions as targets, each along the line's normal
+        moved = contour_points(model, current, CAMERA, (240, 180), 300)
+        truth = pose.apply(moved.model_points)
+        targets = truth[:, :2] / truth[:, 2:] * [CAMERA.fx, CAMERA.fy] + [CAMERA.cx, CAMERA.cy]
+        current = gauss_newton_step(current, moved.model_points, targets, moved.normals, CAMERA, 1e9)
+    assert _error(model, current, pose) < 0.1 * _error(model, start, pose)
+
+
+@pytest.mark.parametrize("obj_id", [7, 8])
+def test_a_pose_off_by_a_few_degrees_and_millimetres_converges_back(tless_models, obj_id):
+    model = tless_models[obj_id]
+    rng = np.random.default_rng(obj_id)
+    for _ in range(3):
+        pose, image = _scene(model, rng)
+        start = _perturbed(pose, rng, 6.0, 0.04, model.diameter)
+        refined = refine_to_image(model, start, image_gradients(image), CAMERA)
+        assert _error(model, refined, pose) < 0.7 * _error(model, start, pose)
+        assert _error(model, refined, pose) < 0.03
+
+
+def test_refinement_never_turns_a_correct_pose_into_a_wrong_one(tless_models):
+    # Correct poses (exact, and a little off) of three objects in cluttered scenes: refined
+    # and kept where the image agrees better, as the pose search does, they stay correct.
+    for obj_id in (8, 20, 26):
+        model = tless_models[obj_id]
+        rng = np.random.default_rng(10 + obj_id)
+        pose, image = _scene(model, rng)
+        gradient = image_gradients(image)
+        starts = [pose, *(_perturbed(pose, rng, a, s, model.diameter) for a, s in ((2.0, 0.02), (4.0, 0.04)))]
+        scores, _, _ = score_poses(model, starts, image, CAMERA, gradients=gradient)
+        kept, kept_scores, _ = refine_where_better(model, starts, scores, image, gradient, CAMERA)
+        assert np.all(kept_scores >= scores)
+        for start, result in zip(starts, kept, strict=True):
+            # Edges fix depth weakly: a kept pose may move a little, never out of the 10% band.
+            assert _error(model, result, pose) < 0.1, (obj_id, _error(model, start, pose))
+
+
+def test_a_wrong_pose_refined_does_not_outscore_the_right_one(tless_models):
+    model = tless_models[8]
+    rng = np.random.default_rng(3)
+    pose, image = _scene(model, rng)
+    gradient = image_gradients(image)
+    wrong = Pose(axis_angle_to_matrix([0.3, 1.0, 0.2], np.radians(60)) @ pose.R, pose.t + [20.0, 0.0, 30.0])
+    candidates = [refine_to_image(model, p, gradient, CAMERA) for p in (pose, wrong)]
+    scores, _, _ = score_poses(model, candidates, image, CAMERA, gradients=gradient)
+    assert scores[0] > scores[1]
