@@ -42,7 +42,7 @@ def run(label: str, model, corners: Corners, repeats: int = 5) -> None:
     for _ in range(repeats):
         image, detections = _case(model, corners, rng, 20, 20)
         estimate_poses(model, corners, detections, image, CAMERA, PoseSettings(), total)
-    parts = {k: getattr(total, k) / repeats for k in ("pnp", "inliers", "refinement", "scoring")}
+    parts = {k: getattr(total, k) / repeats for k in ("pnp", "inliers", "refinement", "scoring", "image_refinement")}
     print(
         f"{label}: {sum(parts.values()):.3f} s per object per image = "
         + " + ".join(f"{k} {v:.3f}" for k, v in parts.items())

@@ -4,14 +4,19 @@
 
 1. PnP for every CAD corner × detection × {I, Σ1, Σ2} (``ransac.all_hypotheses``);
 2. inliers of every pose: detections that a CAD corner facing the camera reprojects onto
-   within ``inlier_tolerance`` × the detection's size (each detection counts once);
-3. the ``max_clustered`` poses with most inliers (at least ``min_inliers``; 1: a single
-   visible corner is enough) are clustered (near-identical poses are one); the best
-   ``max_refined`` clusters are refined by Levenberg-Marquardt on all their inlier
-   correspondences, and their inliers counted again;
+   (each detection counts once), by two rules, each giving a pool of hypotheses: all 7
+   points within ``inlier_tolerance`` × the detection's size, and the apex within
+   ``apex_tolerance`` × size with the arms roughly right (``arm_factor``);
+3. in each pool, the ``max_clustered`` poses with most inliers (at least ``min_inliers``;
+   1: a single visible corner is enough) are clustered (near-identical poses are one); the
+   best clusters (``max_refined`` in all) are refined by Levenberg-Marquardt on all their
+   inlier correspondences, and their inliers counted again by the last rule;
 4. poses behind the camera or projecting outside the image are dropped;
 5. the best ``max_scored`` by inliers are rendered and scored against the image gradients;
-6. they are ranked by score × sqrt(inliers / most inliers), and non-maximum suppression
+6. the ``image_refine_top`` best distinct ones are refined against the image's edges
+   (``cornet.pose.image_refine``), each kept where the image agrees better and its corners
+   do not object;
+7. they are ranked by score × sqrt(inliers / most inliers), and non-maximum suppression
    between poses whose renderings overlap (IoU > ``nms_iou``) keeps several instances of
    the object, each once.
 """
@@ -29,23 +34,8 @@ from cornet.eval.metrics import mask_iou
 from cornet.geometry import Camera, Pose, rotation_angle
 from cornet.mesh import CadModel
 from cornet.pose.image_refine import ImageRefineSettings, refine_where_better
-from cornet.pose.ransac import Hypotheses, all_hypotheses, cluster_poses, match_detections, refine
+from cornet.pose.ransac import Hypotheses, MatchRule, all_hypotheses, cluster_poses, match_detections, refine
 from cornet.pose.score import image_gradients, masks_in_image, score_poses
-
-
-@dataclass(frozen=True)
-class MatchRule:
-    """When a detection is explained by a CAD corner under a pose (``ransac.match_detections``)."""
-
-    tolerance: float  # × the detection's size
-    apex_weight: float
-    arm_factor: float | None  # None: the weighted 7-point mean; else max(apex, arm_factor × arms)
-
-    def match(self, hypotheses, model_points, facing, detected, camera, tolerance: float | None = None):
-        return match_detections(
-            hypotheses, model_points, facing, detected, camera, tolerance or self.tolerance, self.apex_weight,
-            self.arm_factor,
-        )  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -142,7 +132,9 @@ def _refine_hypothesis(
     for factor in settings.refine_schedule:
         tolerance = factor * rule.tolerance
         current = Hypotheses(R[None], t[None], single.corner, single.detection, single.sigma)
-        found = rule.match(current, model_points, corners.outward, detected, camera, tolerance)
+        (found,) = match_detections(
+            current, model_points, corners.outward, detected, camera, [rule.with_tolerance(tolerance)]
+        )
         members = np.flatnonzero(found.inliers(tolerance)[0])
         if len(members) == 0:
             break
@@ -211,8 +203,8 @@ def estimate_poses(
     start = time.perf_counter()
     rules = settings.match_rules()
     pools = []
-    for rule in rules:
-        matches = rule.match(hypotheses, model_points, corners.outward, detected, camera)
+    all_matches = match_detections(hypotheses, model_points, corners.outward, detected, camera, rules)
+    for rule, matches in zip(rules, all_matches, strict=True):
         inliers = matches.inliers(rule.tolerance)
         counts = inliers.sum(axis=1)
         # Ties in inliers are broken by the mean error, so the most precise pose leads a cluster.
@@ -248,7 +240,7 @@ def estimate_poses(
     refined = hypotheses.take(np.array(sources))
     refined = Hypotheses(np.array(rotations), np.array(translations), refined.corner, refined.detection, refined.sigma)
     final_rule = rules[-1]
-    refined_matches = final_rule.match(refined, model_points, corners.outward, detected, camera)
+    (refined_matches,) = match_detections(refined, model_points, corners.outward, detected, camera, [final_rule])
     refined_inliers = refined_matches.inliers(final_rule.tolerance)
     refined_counts = refined_inliers.sum(axis=1)
     # Drop poses behind the camera or whose model centre projects outside the image.

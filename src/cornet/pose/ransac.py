@@ -119,47 +119,64 @@ class Matches:
         return self.error < tolerance
 
 
-def match_detections(
-    hypotheses: Hypotheses,
-    model_points: np.ndarray,
-    facing: np.ndarray | None,
-    detected: np.ndarray,
-    camera: Camera,
-    tolerance: float,
-    apex_weight: float = 1.0,
-    arm_factor: float | None = None,
-) -> Matches:
-    """Reproject every CAD corner under every hypothesis and match it to the detections.
+@dataclass(frozen=True)
+class MatchRule:
+    """When a detection is explained by a CAD corner under a pose.
 
     The error of a (corner, detection) pair is relative to the detection's size (the mean
     distance of M1..M6 to M0): with ``arm_factor`` None, the weighted mean distance of the 7
     points (the apex counting ``apex_weight`` times, the others once), minimised over
     {I, Σ1, Σ2}; with an ``arm_factor`` f, max(apex distance, f × mean distance of the six
     other points under the best of {I, Σ1, Σ2}): the apex must be close, the arms only
-    roughly right (a detector's arms are several times less precise than its apexes).
-    Pairs whose apexes are further apart than 2 × tolerance × size are not compared.
+    roughly right (a detector's arms are several times less precise than its apexes). The
+    pair is an inlier when its error is below ``tolerance``.
+    """
+
+    tolerance: float
+    apex_weight: float = 1.0
+    arm_factor: float | None = None
+
+    @property
+    def reach(self) -> float:
+        """× size: the farthest apex distance that can pass (the 7-point rule can pass a far
+        apex on its arms; the apex-led rule cannot)."""
+        return (2.0 if self.arm_factor is None else 1.0) * self.tolerance
+
+    def with_tolerance(self, tolerance: float) -> MatchRule:
+        return MatchRule(tolerance, self.apex_weight, self.arm_factor)
+
+
+def match_detections(
+    hypotheses: Hypotheses,
+    model_points: np.ndarray,
+    facing: np.ndarray | None,
+    detected: np.ndarray,
+    camera: Camera,
+    rules: list[MatchRule],
+) -> list[Matches]:
+    """Reproject every CAD corner under every hypothesis and match it to the detections, by
+    each rule (one projection shared by all). Pairs whose apexes are further apart than a
+    rule's reach are not compared.
 
     Args:
         model_points: (C, 7, 3) CAD control points.
         facing: (C, 3) outward directions of the corners (model frame), or None; a corner
             facing away from the camera under a pose cannot match.
         detected: (D, 7, 2).
+
+    Returns:
+        one :class:`Matches` per rule.
     """
     H, D = len(hypotheses), len(detected)
-    error = np.full((H, D), np.inf)
-    best_corner = np.zeros((H, D), int)
-    best_sigma = np.zeros((H, D), int)
+    outputs = [Matches(np.full((H, D), np.inf), np.zeros((H, D), int), np.zeros((H, D), int)) for _ in rules]
     if H == 0 or D == 0:
-        return Matches(error, best_corner, best_sigma)
+        return outputs
     size = np.maximum(np.linalg.norm(detected[:, 1:] - detected[:, :1], axis=2).mean(axis=1), 1.0)
-    weights = point_weights(apex_weight)
     for start in range(0, H, _CHUNK):
         rows = slice(start, min(H, start + _CHUNK))
-        _match_chunk(
-            hypotheses.R[rows], hypotheses.t[rows], model_points, facing, detected, size, camera, tolerance,
-            weights, arm_factor, error[rows], best_corner[rows], best_sigma[rows],
-        )  # fmt: skip
-    return Matches(error, best_corner, best_sigma)
+        chunk = [Matches(m.error[rows], m.corner[rows], m.sigma[rows]) for m in outputs]
+        _match_chunk(hypotheses.R[rows], hypotheses.t[rows], model_points, facing, detected, size, camera, rules, chunk)
+    return outputs
 
 
 def point_weights(apex_weight: float) -> np.ndarray:
@@ -169,10 +186,8 @@ def point_weights(apex_weight: float) -> np.ndarray:
     return weights / weights.sum()
 
 
-def _match_chunk(
-    R, t, model_points, facing, detected, size, camera, tolerance, weights, arm_factor, error, best_corner, best_sigma
-) -> None:
-    """:func:`match_detections` for a slice of hypotheses, written into slices of its outputs."""
+def _match_chunk(R, t, model_points, facing, detected, size, camera, rules, outputs) -> None:
+    """:func:`match_detections` for a slice of hypotheses, written into views of its outputs."""
     K = camera.K
     # Apexes first (float32, squared distances): most (hypothesis, corner) pairs are far
     # from every detection and never reach the 7-point comparison.
@@ -184,7 +199,7 @@ def _match_chunk(
     if facing is not None:
         outward = np.matmul(R, facing.T).transpose(0, 2, 1).astype(np.float32)
         usable &= np.sum(outward * -apex_cam, axis=2) > 0
-    h, c, d = _close_pairs(u, v, usable, detected[:, 0], 2 * tolerance * size)
+    h, c, d = _close_pairs(u, v, usable, detected[:, 0], max(rule.reach for rule in rules) * size)
     if len(h) == 0:
         return
     points = np.matmul(model_points[c], R[h].transpose(0, 2, 1)) + t[h][:, None, :]  # (P, 7, 3)
@@ -199,23 +214,26 @@ def _match_chunk(
     valid = np.all(points[..., 2] > 1.0, axis=1)
     candidates = detected[d][:, _TABLE]  # (P, 3, 7, 2): each detection under each relabelling
     point_distances = np.linalg.norm(candidates - projected[:, None], axis=3)  # (P, 3, 7)
-    if arm_factor is None:
-        distances = point_distances @ weights  # (P, 3)
-        sigma = np.argmin(distances, axis=1)
-        best = distances[np.arange(len(h)), sigma]
-    else:
-        arms = point_distances[..., 1:].mean(axis=2)  # (P, 3); the apex is the same under all three
-        sigma = np.argmin(arms, axis=1)
-        best = np.maximum(point_distances[:, 0, 0], arm_factor * arms[np.arange(len(h)), sigma])
-    relative = np.where(valid, best / size[d], np.inf)
-    # The best pair per (hypothesis, detection): sort by error, the first occurrence wins.
-    order = np.lexsort((relative, d, h))
-    h, c, d, sigma, relative = h[order], c[order], d[order], sigma[order], relative[order]
-    first = np.ones(len(h), bool)
-    first[1:] = (h[1:] != h[:-1]) | (d[1:] != d[:-1])
-    error[h[first], d[first]] = relative[first]
-    best_corner[h[first], d[first]] = c[first]
-    best_sigma[h[first], d[first]] = sigma[first]
+    apex_distance = point_distances[:, 0, 0]  # the apex is the same under all three
+    rows = np.arange(len(h))
+    for rule, out in zip(rules, outputs, strict=True):
+        if rule.arm_factor is None:
+            distances = point_distances @ point_weights(rule.apex_weight)  # (P, 3)
+            sigma = np.argmin(distances, axis=1)
+            best = distances[rows, sigma]
+        else:
+            arms = point_distances[..., 1:].mean(axis=2)  # (P, 3)
+            sigma = np.argmin(arms, axis=1)
+            best = np.maximum(apex_distance, rule.arm_factor * arms[rows, sigma])
+        relative = np.where(valid & (apex_distance < rule.reach * size[d]), best / size[d], np.inf)
+        # The best pair per (hypothesis, detection): sort by error, the first occurrence wins.
+        order = np.lexsort((relative, d, h))
+        ho, co, do, so, ro = h[order], c[order], d[order], sigma[order], relative[order]
+        first = np.ones(len(ho), bool)
+        first[1:] = (ho[1:] != ho[:-1]) | (do[1:] != do[:-1])
+        out.error[ho[first], do[first]] = ro[first]
+        out.corner[ho[first], do[first]] = co[first]
+        out.sigma[ho[first], do[first]] = so[first]
 
 
 def _close_pairs(
