@@ -167,16 +167,7 @@ def load_mesh(path: str | Path, scale: float | None = None, name: str | None = N
             or a size that suggests another unit.
     """
     path = Path(path)
-    if not path.exists():
-        raise MeshError(f"{path}: no such file")
-    if not path.is_file():
-        raise MeshError(f"{path}: not a file")
-    if path.stat().st_size == 0:
-        raise MeshError(f"{path}: the file is empty")
-    try:
-        loaded = trimesh.load(path, process=False)
-    except Exception as error:  # trimesh raises many types for corrupt files
-        raise MeshError(f"{path}: cannot read it as a mesh ({type(error).__name__}: {error})") from None
+    loaded = _read_file(path)
     if isinstance(loaded, trimesh.Scene):
         geometries = [g for g in loaded.dump() if isinstance(g, trimesh.Trimesh)]
         if not geometries and any(isinstance(g, trimesh.PointCloud) for g in loaded.geometry.values()):
@@ -222,16 +213,25 @@ def load_mesh(path: str | Path, scale: float | None = None, name: str | None = N
     return CadModel(vertices, np.asarray(mesh.faces), name=name or path.stem, path=path)
 
 
+def _read_file(path: Path):
+    """What trimesh reads from ``path`` unprocessed (a mesh, a scene, a point cloud)."""
+    if not path.exists():
+        raise MeshError(f"{path}: no such file")
+    if not path.is_file():
+        raise MeshError(f"{path}: not a file")
+    if path.stat().st_size == 0:
+        raise MeshError(f"{path}: the file is empty")
+    try:
+        return trimesh.load(path, process=False)
+    except Exception as error:  # trimesh raises many types for corrupt files
+        raise MeshError(f"{path}: cannot read it as a mesh ({type(error).__name__}: {error})") from None
+
+
 def read_vertices(path: str | Path) -> np.ndarray:
     """The vertices (V, 3) of a mesh file exactly as stored, duplicates kept: the points the
     BOP toolkit evaluates ADD, ADI, MSSD and MSPD on (``load_mesh`` merges duplicates)."""
     path = Path(path)
-    if not path.is_file():
-        raise MeshError(f"{path}: no such file")
-    try:
-        loaded = trimesh.load(path, process=False)
-    except Exception as error:  # trimesh raises many types for corrupt files
-        raise MeshError(f"{path}: cannot read it as a mesh ({type(error).__name__}: {error})") from None
+    loaded = _read_file(path)
     if isinstance(loaded, trimesh.Scene):
         loaded = trimesh.util.concatenate(list(loaded.dump())) if loaded.geometry else None
     vertices = np.asarray(getattr(loaded, "vertices", np.empty((0, 3))), dtype=np.float64)

@@ -49,8 +49,8 @@ class PoseSettings:
     # A second pool of hypotheses whose inliers lean on the apexes (ransac.match_detections):
     # the apex within apex_tolerance × size, the arms within apex_tolerance / arm_factor.
     # None: the 7-point rule alone. With simulated detections of T-LESS 7, 8, 20, 26, 29
-    # (bench/pose_noise.py, 3 scenes each) the two pools find 87% at noise (3, 8) px and 47%
-    # at (4, 14), against 73% and 0% for the 7-point pool alone.
+    # (bench/pose_noise.py, 3 scenes each, no image refinement) the two pools find 87% at
+    # noise (3, 8) px and 47% at (4, 14), against 73% and 0% for the 7-point pool alone.
     arm_factor: float | None = 0.5
     apex_tolerance: float = 0.4
     apex_refine_weight: float = 3.0  # the apex's weight in the refinement of that pool
