@@ -599,7 +599,8 @@ def _run_eval(args) -> int:
         targets = parse_targets(args.targets) if args.targets else sorted({(e.scene_id, e.obj_id) for e in estimates})
         images = None if args.all_images else bop19_images(dataset)
         title = f"{Path(args.results).name} on {dataset.root.name}/{args.split}"
-        ignored = sum((e.scene_id, e.obj_id) not in set(targets) for e in estimates)
+        wanted = set(targets)
+        ignored = sum((e.scene_id, e.obj_id) not in wanted for e in estimates)
         if ignored:
             print(f"{ignored} of {len(estimates)} rows of {args.results} are outside --targets and not scored")
         if images is not None:

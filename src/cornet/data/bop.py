@@ -239,10 +239,15 @@ class BopDataset:
         """(V, 3) vertices of the evaluation model as stored: BOP's points for ADD, ADI, MSSD, MSPD."""
         return read_vertices(self.model_path(obj_id, self.eval_models_dir))
 
+    @functools.cached_property
+    def eval_models_info(self) -> dict[int, ModelInfo]:
+        """The evaluation models' models_info.json, else the models folder's."""
+        path = self.eval_models_dir / "models_info.json"
+        return read_models_info(path) if path.exists() else self.models_info
+
     def eval_diameter(self, obj_id: int) -> float:
         """The evaluation models' diameter: their models_info.json's, else the model's own."""
-        path = self.eval_models_dir / "models_info.json"
-        infos = read_models_info(path) if path.exists() else self.models_info
+        infos = self.eval_models_info
         return infos[obj_id].diameter if obj_id in infos else self.model(obj_id).diameter
 
     def model(self, obj_id: int) -> CadModel:

@@ -71,9 +71,10 @@ def ad_convention(
     choice = choice.strip().lower()
     if choice == "bop":
         if dataset_name not in BOP_SYMMETRIC_OBJ_IDS:
+            named = f"{dataset_name!r} is not" if dataset_name else "the dataset's folder name is not"
             raise InputError(
-                f"--symmetric bop: {dataset_name or 'this dataset'} is not a dataset the BOP toolkit lists "
-                f"(known: {', '.join(sorted(BOP_SYMMETRIC_OBJ_IDS))}); name it with --dataset-name, or "
+                f"--symmetric bop: {named} a dataset the BOP toolkit lists "
+                f"({', '.join(sorted(BOP_SYMMETRIC_OBJ_IDS))}); name it with --dataset-name, or "
                 f"choose {CHOICES}"
             )
         ids = frozenset(BOP_SYMMETRIC_OBJ_IDS[dataset_name])
