@@ -18,6 +18,8 @@ from collections.abc import Sequence
 import numpy as np
 from scipy.spatial import cKDTree
 
+from cornet.geometry import axis_angle_to_matrix, project_points
+
 # BOP 2019's discretisation of continuous symmetries: the model point farthest from the axis
 # moves at most this fraction of the diameter between two consecutive sampled rotations.
 MAX_SYM_DISC_STEP = 0.01
@@ -56,8 +58,6 @@ def symmetry_transforms(
     Returns:
         (4, 4) transforms, the identity first.
     """
-    from cornet.geometry import axis_angle_to_matrix
-
     base = with_identity(list(discrete))
     if not continuous:
         return base
@@ -102,24 +102,19 @@ def mssd(R_est, t_est, R_gt, t_gt, pts: np.ndarray, symmetries: list[np.ndarray]
 
 def mspd(R_est, t_est, R_gt, t_gt, K: np.ndarray, pts: np.ndarray, symmetries: list[np.ndarray]) -> float:
     """Maximum Symmetry-aware Projection Distance (BOP 2019), pixels."""
-    estimated = _projected(pts, R_est, t_est, K)
+    estimated = project_points(transform(pts, R_est, t_est), K)
     best = np.inf
     for R, t in symmetric_poses(R_gt, t_gt, symmetries):
-        best = min(best, float(np.linalg.norm(estimated - _projected(pts, R, t, K), axis=1).max()))
+        best = min(best, float(np.linalg.norm(estimated - project_points(transform(pts, R, t), K), axis=1).max()))
     return best
 
 
 def proj(R_est, t_est, R_gt, t_gt, K: np.ndarray, pts: np.ndarray) -> float:
     """Mean 2D distance between the model points projected at the two poses, pixels (no
     symmetry: BOP's ``proj``, the "2D projection" error of Brachmann et al. 2016)."""
-    return float(np.linalg.norm(_projected(pts, R_est, t_est, K) - _projected(pts, R_gt, t_gt, K), axis=1).mean())
-
-
-def _projected(pts: np.ndarray, R, t, K: np.ndarray) -> np.ndarray:
-    """(N, 2) pixel coordinates of model points at pose (R, t): u = fx·X/Z + cx, v = fy·Y/Z + cy."""
-    cam = transform(pts, R, t)
-    uv = cam[:, :2] / cam[:, 2:3]
-    return uv @ np.asarray(K)[:2, :2].T + np.asarray(K)[:2, 2]
+    estimated = project_points(transform(pts, R_est, t_est), K)
+    truth = project_points(transform(pts, R_gt, t_gt), K)
+    return float(np.linalg.norm(estimated - truth, axis=1).mean())
 
 
 def rotation_error_deg(R_est, R_gt) -> float:

@@ -233,9 +233,8 @@ def score_estimates(
         if len(image_results) == scored_before:
             skipped.append(f"{scene_id:02d}: {obj_id} (object {obj_id} has no instance with visib_fract "
                            f"≥ {min_visib:g} in the scored images of scene {scene_id})")  # fmt: skip
-    source = "models_eval" if dataset.eval_models_dir.name == "models_eval" else dataset.eval_models_dir.name
     described = (
-        f"the vertices of {source}/ as stored" if points == "vertices"
+        f"the vertices of {dataset.eval_models_dir.name}/ as stored" if points == "vertices"
         else f"{points_per_model} points sampled evenly over each model's surface"
     )  # fmt: skip
     return Scores(instance_results, image_results, convention, described, skipped, min_visib)

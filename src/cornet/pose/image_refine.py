@@ -1,12 +1,11 @@
-"""Refinement of a pose against the image itself: the model's rendered contours and sharp
-edges are pulled onto the image's edges (RAPID-style correspondence lines).
+"""Refinement of a pose against the image itself: the model's rendered outline is pulled
+onto the image's edges (RAPID-style correspondence lines).
 
 One round, at the current pose:
 
 1. the model is rendered (depth and camera-frame normals) in a window around its
-   projection; its edge pixels (silhouette and creases: the strongest gradient of normals and
-   silhouette, as the pose score uses) are sampled, each back-projected to a model point X_i
-   and given the 2D direction n_i across its edge;
+   projection; its outline pixels (and, if asked, sharp creases) are sampled, each
+   back-projected to a model point X_i and given the 2D direction n_i across its edge;
 2. along the correspondence line u_i + s·n_i, s ∈ [−r, r] pixels, the image edge that runs
    along the model's edge is sought: the largest |g_I · n_i| (g_I the smoothed image
    gradient of ``cornet.pose.score.image_gradients``), weighted by a broad Gaussian in s
@@ -30,7 +29,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from cornet.geometry import Camera, Pose
+from cornet.geometry import Camera, Pose, project
 from cornet.mesh import CadModel
 from cornet.pose.score import score_poses, score_windows, strongest_gradient
 from cornet.render import get_renderer
@@ -62,7 +61,8 @@ class ContourPoints:
 def contour_points(
     model: CadModel, pose: Pose, camera: Camera, crop: tuple[int, int], max_points: int, sharp_crease: float = np.inf
 ) -> ContourPoints:
-    """Sample the silhouette and crease edges of ``model`` rendered at ``pose``."""
+    """Sample the outline of ``model`` rendered at ``pose``, and the creases whose normals
+    turn by more than ``sharp_crease`` (Sobel magnitude of the normals; none by default)."""
     windows = score_windows(model, [pose], camera, crop)
     window = windows.cameras[0]
     depth, normals = get_renderer().render_depth_normals([model], [pose], [window])
@@ -90,12 +90,7 @@ def contour_points(
     direction = np.stack([gx[ys, xs], gy[ys, xs]], axis=1).astype(np.float64)
     direction /= np.maximum(np.linalg.norm(direction, axis=1, keepdims=True), 1e-12)
     inset = np.where(outline[ys, xs], 0.5 / windows.scale[0], 0.0)
-    return ContourPoints(model_points, _project(model_points, pose, camera), direction, inset)
-
-
-def _project(points: np.ndarray, pose: Pose, camera: Camera) -> np.ndarray:
-    cam = pose.apply(points)
-    return cam[:, :2] / cam[:, 2:3] * [camera.fx, camera.fy] + [camera.cx, camera.cy]
+    return ContourPoints(model_points, project(model_points, pose, camera), direction, inset)
 
 
 def search_edges(
@@ -228,8 +223,8 @@ def consistent_with_corners(
     """
     if len(model_points) == 0:
         return True
-    before = np.linalg.norm(_project(model_points, start, camera) - image_points, axis=1)
-    after = np.linalg.norm(_project(model_points, end, camera) - image_points, axis=1)
+    before = np.linalg.norm(project(model_points, start, camera) - image_points, axis=1)
+    after = np.linalg.norm(project(model_points, end, camera) - image_points, axis=1)
     sigma = max(float(np.median(before)) / 1.177, 0.25)  # the median of a 2D Gaussian's norm is 1.177 σ
     kept = before < 3 * sigma * 1.177
     return float(np.sum(after[kept] ** 2 - before[kept] ** 2)) / sigma**2 <= _CHI2_6DOF_95
