@@ -14,14 +14,17 @@ from cornet.corners import (
     PERMUTATIONS,
     SIGMA1,
     SIGMA2,
+    CornerSettings,
     corners_from_json,
     corners_to_json,
     extract_corners,
+    find_corners,
     frame_from_edges,
     permute,
 )
 from cornet.geometry import axis_angle_to_matrix, is_rotation
 from cornet.mesh import box_mesh
+from cornet.parts import PARTS, match_corners
 
 TLESS_ALL = Path(__file__).resolve().parents[2] / "shared" / "data" / "tless" / "models_cad"
 
@@ -163,3 +166,32 @@ def test_every_tless_model_gives_corners_inside_its_box():
     boxes = (5, 6, 7, 8, 9, 10, 12, 16, 19, 20, 25, 26, 27, 28, 29)
     assert all(counts[f"obj_{i:02d}"] >= 8 for i in boxes)
     assert all(counts[f"obj_{i:02d}"] <= 15 for i in (1, 2, 3, 4))
+
+
+@pytest.mark.parametrize("name", sorted(PARTS))
+def test_reference_part_gives_every_expected_corner_within_one_percent_and_no_other(name):
+    part = PARTS[name]()
+    corners = extract_corners(part.model)
+    pairs, _ = match_corners(part.apex, corners.apex, 0.01 * part.model.diameter)
+    assert len(corners) == len(part.apex), f"{name}: found {len(corners)} corners, expected {len(part.apex)}"
+    assert len(pairs) == len(part.apex)
+    assert np.array_equal(part.convex[pairs[:, 0]], corners.convex[pairs[:, 1]])
+
+
+def test_rounded_outline_explains_that_no_three_faces_meet_and_names_the_setting():
+    search = find_corners(PARTS["rounded_plate"]().model)
+    text = " ".join(search.census.explain())
+    assert len(search.corners) == 0
+    assert "--merge-radius" in text
+    # A merge radius wider than the rounding bridges it: the plate's 8 virtual corners.
+    wider = find_corners(PARTS["rounded_plate"]().model, CornerSettings(merge_radius=20.0))
+    assert len(wider.corners) == 8
+
+
+def test_thin_faces_set_aside_are_counted_and_the_width_that_keeps_them_is_named():
+    plate = box_mesh((200, 150, 2))  # a 2 mm sheet: its edges are narrower than 3% of 250 mm
+    search = find_corners(plate)
+    assert len(search.corners) == 0
+    assert search.census.faces.thin == 4 and search.census.faces.widest_thin == pytest.approx(2.0, rel=1e-6)
+    assert "--min-edge 1.8" in " ".join(search.census.explain())
+    assert len(find_corners(plate, CornerSettings(min_edge_length=1.8)).corners) == 8

@@ -2,6 +2,11 @@
 
 from __future__ import annotations
 
+import signal
+import subprocess
+import sys
+import time
+
 import numpy as np
 import pytest
 import torch
@@ -153,3 +158,43 @@ def test_corners_that_coincide_in_the_image_are_labelled_once():
     kept = separate(corners, 0.35)
     assert [c["visible_fraction"] for c in kept] == [0.9, 0.5]  # the more visible of the close pair
     assert len(separate(corners, 0.0)) == 3
+
+
+_TRAIN_SCRIPT = """
+import sys
+from cornet.detector.train import TrainSettings, train
+
+settings = TrainSettings(
+    data=sys.argv[1], out=sys.argv[2], steps=8, batch_size=1, crop=(160, 160), checkpoint_every=2,
+    val_every=10_000, workers=1, threads=1, pretrained=False, seed=5,
+)
+train(settings, resume=len(sys.argv) > 3, progress=False)
+"""
+
+
+def _logged_steps(run) -> int:
+    log = run / "train_log.csv"
+    return max(0, len(log.read_text().splitlines()) - 1) if log.exists() else 0
+
+
+def test_training_killed_with_sigkill_and_resumed_ends_with_the_same_weights(tiny_dataset, tmp_path):
+    whole, killed = tmp_path / "whole", tmp_path / "killed"
+    subprocess.run([sys.executable, "-c", _TRAIN_SCRIPT, str(tiny_dataset), str(whole)], check=True)
+    process = subprocess.Popen([sys.executable, "-c", _TRAIN_SCRIPT, str(tiny_dataset), str(killed)])
+    deadline = time.monotonic() + 300
+    while _logged_steps(killed) < 3 and process.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.02)
+    process.send_signal(signal.SIGKILL)
+    process.wait()
+    stopped_at = int(read_checkpoint(killed / "last.pt")["step"])
+    assert 2 <= stopped_at < 8, "the run was not killed part way"
+    subprocess.run([sys.executable, "-c", _TRAIN_SCRIPT, str(tiny_dataset), str(killed), "--resume"], check=True)
+
+    original, resumed = read_checkpoint(whole / "last.pt"), read_checkpoint(killed / "last.pt")
+    assert original["step"] == resumed["step"] == 8
+    assert original["model"].keys() == resumed["model"].keys()
+    for name, tensor in original["model"].items():
+        assert torch.equal(tensor, resumed["model"][name]), name
+    # The log of the killed run holds each step once.
+    steps = [int(line.split(",")[0]) for line in (killed / "train_log.csv").read_text().splitlines()[1:]]
+    assert steps == list(range(1, 9))

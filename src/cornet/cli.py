@@ -34,7 +34,9 @@ def _add_corners(sub) -> None:
             "docs/formats.md) and, optionally, a picture of the model with apex and axes drawn."
         ),
     )
-    p.add_argument("model", help="mesh file (PLY, OBJ, STL, ...) in millimetres")
+    p.add_argument(
+        "model", help="CAD file: a mesh (PLY, OBJ, STL, ...) in millimetres, or STEP (with cornet[step])"
+    )
     p.add_argument("--out", default="corners.json", help="JSON output (default: %(default)s)")
     p.add_argument("--image", help="PNG picture of the corners (default: none)")
     p.add_argument(
@@ -52,12 +54,12 @@ def _add_corners(sub) -> None:
     p.add_argument(
         "--merge-radius",
         type=float,
-        help="mm; junctions closer along feature edges are one corner (default: 6%% of diameter)",
+        help="mm; fillets, chamfers and gaps narrower than this are bridged (default: 6%% of diameter)",
     )
     p.add_argument(
         "--min-edge",
         type=float,
-        help="mm; drop corners with a shorter edge (default: 3%% of the diameter)",
+        help="mm; faces narrower and corners with a shorter edge are dropped (default: 3%% of the diameter)",
     )
     p.add_argument(
         "--scale",
@@ -68,17 +70,18 @@ def _add_corners(sub) -> None:
 
 
 def _run_corners(args) -> int:
-    from cornet.corners import corners_to_json, extract_corners
+    from cornet.corners import CornerSettings, corners_to_json, find_corners
     from cornet.io import write_json
 
     model = _load_model(args.model, args.scale)
     start = time.perf_counter()
-    corners = extract_corners(
+    search = find_corners(
         model,
-        feature_angle_deg=args.feature_angle,
-        merge_radius=args.merge_radius,
-        min_edge_length=args.min_edge,
+        CornerSettings(
+            feature_angle_deg=args.feature_angle, merge_radius=args.merge_radius, min_edge_length=args.min_edge
+        ),
     )
+    corners = search.corners
     elapsed = time.perf_counter() - start
     settings = {
         "feature_angle_deg": args.feature_angle,
@@ -91,6 +94,10 @@ def _run_corners(args) -> int:
         f"{int((~corners.convex).sum())} concave) in {elapsed:.2f} s; "
         f"diameter {model.diameter:.1f} mm -> {args.out}"
     )
+    source = "the STEP file's B-rep faces" if model.brep_faces is not None else "faces found on the mesh"
+    print(f"  from {source}:")
+    for line in search.census.explain():
+        print(f"  {line}")
     if len(corners) == 0:
         print("warning: no corners found; CorNet needs a model with corners", file=sys.stderr)
     if args.image:

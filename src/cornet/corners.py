@@ -2,12 +2,13 @@
 
 A corner is where three planar faces of the model meet along three feature edges, edges
 whose dihedral angle is far from flat (the faces' normals differ by more than
-``feature_angle``). Planar faces are regions of the mesh grown over triangles whose normals
-agree, so coplanar triangulation edges are inside a face, and tessellated curved surfaces,
-whose facets are thin strips, make no faces and no corners. Faces meet where their
-boundaries come within ``merge_radius``: directly at a sharp edge, or across a fillet or a
-tiny chamfer; the apex is then the point where the three planes meet (the sharp corner the
-rounding removed), so one rounded corner gives one corner, not several.
+``feature_angle``). The planar faces come from planar_faces.py (grown over the mesh) or from
+a STEP file's B-rep (step.py); tessellated curved surfaces make no faces and no corners. Two
+faces meet where their outlines run along the line of their two planes within
+``merge_radius``: on it at a sharp edge, short of it across a fillet or a small chamfer, and
+whether they belong to one body or to two bodies that touch. The apex is the point where the
+three planes meet (the sharp corner a rounding removed), so one rounded corner gives one
+corner, not several.
 
 The frame (a1, a2, a3) of a corner is the rotation nearest (polar decomposition) to the
 matrix whose columns are its three unit edge directions, pointing away from the apex, in an
@@ -21,16 +22,17 @@ and Σ1 maps the frame (a1, a2, a3) to (a2, a3, a1): on point indices [0, 2, 3, 
 
 from __future__ import annotations
 
-import itertools
+import dataclasses
 import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.sparse import coo_matrix
-from scipy.sparse.csgraph import dijkstra
+import trimesh
+from scipy.ndimage import binary_fill_holes
 
 from cornet.geometry import nearest_rotation
 from cornet.mesh import CadModel
+from cornet.planar_faces import FaceCensus, PlanarFace, planar_faces, prepared_mesh
 
 IDENTITY = np.array([0, 1, 2, 3, 4, 5, 6])
 SIGMA1 = np.array([0, 2, 3, 1, 5, 6, 4])
@@ -141,120 +143,177 @@ def frame_from_edges(directions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 @dataclass(frozen=True)
-class _Plane:
-    """A planar region of the mesh: faces whose normals agree."""
+class CornerSettings:
+    """How corners are found. Lengths in mm; ``None`` means a share of the diameter.
 
-    normal: np.ndarray  # (3,) unit, outward
-    offset: float  # n · x for points x on the plane
-    vertex_ids: np.ndarray  # (K,) the region's vertices
-    vertices: np.ndarray  # (K, 3)
-
-
-def _face_neighbours(model: CadModel) -> list[np.ndarray]:
-    pairs = np.asarray(model.trimesh.face_adjacency)
-    n = len(model.faces)
-    graph = coo_matrix((np.ones(2 * len(pairs)), (pairs.ravel(), pairs[:, ::-1].ravel())), (n, n))
-    graph = graph.tocsr()
-    return [graph.indices[graph.indptr[f] : graph.indptr[f + 1]] for f in range(n)]
-
-
-def _planar_regions(
-    model: CadModel, plane_tolerance_deg: float, min_width: float, feature_angle_deg: float
-) -> list[_Plane]:
-    """The planar faces of the model.
-
-    Regions grow over triangles within ``plane_tolerance_deg`` of their seed's normal,
-    biggest triangles first. A region is a face when it is at least ``min_width`` wide both
-    ways (thinner strips are fillets, chamfers or facets of curved surfaces) and no
-    neighbouring region turns less than ``feature_angle_deg`` from it (else both are facets
-    of a tessellated curved surface).
+    Attributes:
+        feature_angle_deg: the smallest angle between two faces' normals at a corner's edge.
+            Tessellated curved surfaces bend less than this between facets.
+        merge_radius: fillets, chamfers and gaps narrower than this are bridged: the two
+            faces on either side still meet. Default: 6% of the diameter.
+        min_edge_length: faces narrower than this are not faces (fillets, chamfers, sheet
+            edges), and corners with a shorter edge are dropped: tiny steps, grooves and
+            bosses that no image shows as a corner. Default: 3% of the diameter.
+        plane_tolerance_deg: how far a triangle's normal may turn from its face's.
     """
-    normals = model.face_normals()
-    areas = np.asarray(model.trimesh.area_faces)
-    neighbours = _face_neighbours(model)
-    region = np.full(len(model.faces), -1)
-    cos_tolerance = math.cos(math.radians(plane_tolerance_deg))
-    candidates: dict[int, tuple[np.ndarray, np.ndarray]] = {}
-    for seed in np.argsort(-areas, kind="stable"):
-        if region[seed] >= 0:
-            continue
-        label = int(seed)
-        region[seed] = label
-        members, frontier = [label], [label]
-        while frontier:
-            face = frontier.pop()
-            for other in neighbours[face]:
-                if region[other] < 0 and normals[other] @ normals[seed] > cos_tolerance:
-                    region[other] = label
-                    members.append(int(other))
-                    frontier.append(int(other))
-        members_array = np.array(members)
-        normal = (normals[members_array] * areas[members_array, None]).sum(0)
-        normal /= max(np.linalg.norm(normal), 1e-12)
-        if _narrower_width(model, members_array, normal) >= min_width:
-            candidates[label] = (members_array, normal)
 
-    # Faceted curved surfaces: wide facets side by side at small angles.
-    pairs = np.asarray(model.trimesh.face_adjacency)
-    a, b = region[pairs[:, 0]], region[pairs[:, 1]]
-    cos_feature = math.cos(math.radians(feature_angle_deg))
-    faceted: set[int] = set()
-    for ra, rb in {(int(x), int(y)) for x, y in zip(a, b, strict=True) if x != y}:
-        if ra in candidates and rb in candidates:
-            if float(candidates[ra][1] @ candidates[rb][1]) > cos_feature:
-                faceted.update((ra, rb))
+    feature_angle_deg: float = 30.0
+    merge_radius: float | None = None
+    min_edge_length: float | None = None
+    plane_tolerance_deg: float = 8.0
 
-    planes = []
-    for label, (members_array, normal) in candidates.items():
-        if label in faceted:
-            continue
-        vertex_ids = np.unique(model.faces[members_array])
-        vertices = model.vertices[vertex_ids]
-        offset = float(np.mean(vertices @ normal))
-        planes.append(_Plane(normal, offset, vertex_ids, vertices))
-    return planes
+    def resolved(self, diameter: float) -> tuple[float, float]:
+        """(merge_radius, min_edge_length) in mm for a model of this diameter."""
+        reach = 0.06 * diameter if self.merge_radius is None else float(self.merge_radius)
+        shortest = 0.03 * diameter if self.min_edge_length is None else float(self.min_edge_length)
+        return reach, shortest
 
 
-def _narrower_width(model: CadModel, faces: np.ndarray, normal: np.ndarray) -> float:
-    """The smaller in-plane width of a set of faces: √12 σ, exact for a rectangle."""
-    triangles = model.vertices[model.faces[faces]]
-    areas = 0.5 * np.linalg.norm(np.cross(triangles[:, 1] - triangles[:, 0], triangles[:, 2] - triangles[:, 0]), axis=1)
-    total = max(areas.sum(), 1e-12)
-    centroid = (areas[:, None] * triangles.mean(axis=1)).sum(0) / total
-    local = triangles - centroid
-    local -= np.einsum("fvi,i->fv", local, normal)[..., None] * normal
-    summed = local.sum(axis=1)
-    # ∫ x xᵀ dA over a triangle = A / 12 · (Σ vᵢ vᵢᵀ + (Σ vᵢ)(Σ vᵢ)ᵀ)
-    second = np.einsum("fvi,fvj->fij", local, local) + np.einsum("fi,fj->fij", summed, summed)
-    covariance = (areas[:, None, None] * second).sum(0) / (12.0 * total)
-    spread = np.linalg.eigvalsh(covariance)  # one ~0 (the normal), then the two widths
-    return math.sqrt(12.0 * max(spread[1], 0.0))
+@dataclass(frozen=True)
+class CornerCensus:
+    """Why a model has the corners it has: counts at each step of the search.
+
+    Attributes:
+        faces: the planar-face census (faces kept, and set aside as thin or faceted).
+        meeting_pairs: pairs of faces that meet along an edge.
+        triples: triples of faces meeting pairwise, each a candidate corner.
+        flat: candidates rejected because their three normals are nearly coplanar (a fold).
+        apart: candidates whose edges do not reach the point where the planes meet.
+        short: candidates with an edge shorter than ``min_edge_length``.
+        hidden: corners no camera can see (inside a closed assembly).
+        merged: corners merged into a neighbour within ``merge_radius``.
+        corners: corners found.
+        merge_radius, min_edge_length: the values used (mm).
+    """
+
+    faces: FaceCensus
+    meeting_pairs: int = 0
+    triples: int = 0
+    flat: int = 0
+    apart: int = 0
+    short: int = 0
+    hidden: int = 0
+    merged: int = 0
+    corners: int = 0
+    merge_radius: float = 0.0
+    min_edge_length: float = 0.0
+
+    def explain(self) -> list[str]:
+        """Lines for a person: what was found, what was set aside, and what would change it."""
+        f = self.faces
+        lines = [
+            f"{f.planar} planar faces (of {f.regions} flat regions); set aside: {f.thin} narrower than "
+            f"{self.min_edge_length:.3g} mm (fillets, chamfers, sheet edges, facets), {f.faceted} facets of "
+            f"curved surfaces",
+            f"{self.meeting_pairs} pairs of faces meet along an edge; {self.triples} triples meet pairwise; "
+            f"rejected: {self.flat} nearly flat, {self.apart} edges not reaching the apex, {self.short} with an "
+            f"edge under {self.min_edge_length:.3g} mm, {self.hidden} hidden inside the model, {self.merged} merged",
+        ]
+        if self.corners:
+            return lines
+        if f.planar < 3:
+            if f.thin and f.widest_thin > 0:
+                lines.append(
+                    f"too few planar faces: the widest face set aside is {f.widest_thin:.3g} mm wide; "
+                    f"--min-edge {0.9 * f.widest_thin:.2g} (min_edge_length) would keep it"
+                )
+            else:
+                lines.append("too few planar faces: the model is curved or blended (no corners by definition)")
+        elif self.meeting_pairs == 0 or self.triples == 0:
+            lines.append(
+                f"no three planar faces meet within --merge-radius {self.merge_radius:.3g} mm: rounded corners "
+                "with a larger radius are not corners; a larger --merge-radius bridges them"
+            )
+        elif self.short:
+            lines.append("every candidate has a short edge; a smaller --min-edge (min_edge_length) keeps them")
+        return lines
 
 
-def _distances_over_surface(model: CadModel, planes: list[_Plane], reach: float) -> np.ndarray:
-    """(P, V): distance over the mesh edges from each plane's region to every vertex,
-    inf beyond ``reach``. Measured over the surface, so that two faces facing each other
-    across a thin wall do not meet."""
-    edges = np.asarray(model.trimesh.edges_unique)
-    lengths = np.asarray(model.trimesh.edges_unique_length)
-    n = len(model.vertices)
-    graph = coo_matrix((lengths, (edges[:, 0], edges[:, 1])), shape=(n, n)).tocsr()
-    out = np.full((len(planes), n), np.inf)
-    for index, plane in enumerate(planes):
-        out[index] = dijkstra(graph, directed=False, indices=plane.vertex_ids, limit=reach, min_only=True)
-    return out
+@dataclass(frozen=True)
+class CornerSearch:
+    """The corners of a model and the census that explains them."""
+
+    corners: Corners
+    census: CornerCensus
 
 
-def _shared_boundary(planes: list[_Plane], distances: np.ndarray, i: int, j: int, reach: float) -> np.ndarray:
-    """Vertices (K, 3) of either region within ``reach`` of the other, over the surface."""
-    a, b = planes[i], planes[j]
-    near_b = a.vertices[distances[j, a.vertex_ids] < reach]
-    near_a = b.vertices[distances[i, b.vertex_ids] < reach]
-    return np.concatenate([near_b, near_a])
+@dataclass(frozen=True)
+class _Meeting:
+    """Where two planar faces meet: runs along the line of their planes.
+
+    ``runs`` (K, 2) are parameter intervals t along ``point + t · direction`` where both
+    outlines follow the line (within the merge radius); ``convex`` (K,) per run.
+    """
+
+    point: np.ndarray
+    direction: np.ndarray
+    runs: np.ndarray
+    convex: np.ndarray
 
 
-def _signed_side(plane: _Plane, points: np.ndarray) -> float:
-    return float(np.mean(points @ plane.normal - plane.offset))
+def find_corners(model: CadModel, settings: CornerSettings | None = None) -> CornerSearch:
+    """Find the 3D corners of ``model`` and say why they are what they are.
+
+    Planar faces come from the B-rep where the model was read from a STEP file, else from
+    the mesh (planar_faces.py). Two faces meet where their outlines run side by side along
+    the line of their two planes, within ``merge_radius`` of it and on its near side: at a
+    sharp edge the outlines lie on the line; across a fillet or chamfer narrower than the
+    radius they stop short of it. Three faces that meet pairwise, with normals well apart,
+    give a corner at the point where their planes meet, when each of the three edges starts
+    there: the vertex itself for a sharp corner, the virtual sharp apex for a rounded or
+    bevelled one. Corners that no camera could see (inside a closed assembly) are dropped.
+    """
+    settings = settings or CornerSettings()
+    diameter = model.diameter
+    reach, shortest = settings.resolved(diameter)
+    mesh = prepared_mesh(model)
+    if model.brep_faces is not None:
+        faces, face_census = model.brep_faces.planar_faces(shortest)
+    else:
+        faces, face_census = planar_faces(mesh, shortest, settings.feature_angle_deg, settings.plane_tolerance_deg)
+    census = {"faces": face_census, "merge_radius": reach, "min_edge_length": shortest}
+    # One closed body hides nothing from itself; bodies that touch can cover each other's
+    # outlines and seal air between them.
+    one_body = mesh.is_watertight and mesh.body_count == 1
+    occupancy = None if one_body else _Occupancy(mesh, diameter / 128.0)
+    if occupancy is not None:
+        faces = occupancy.exposed_outlines(faces)  # a floor can be all covered outline
+    contact = None if occupancy is None else 1e-3 * diameter
+    meetings = _meetings(faces, reach, settings.feature_angle_deg, contact)
+    census["meeting_pairs"] = len(meetings)
+    neighbours: dict[int, set[int]] = {}
+    for i, j in meetings:
+        neighbours.setdefault(i, set()).add(j)
+        neighbours.setdefault(j, set()).add(i)
+
+    found, rejected = [], {"flat": 0, "apart": 0, "short": 0}
+    triples = 0
+    for i, j in sorted(meetings):
+        for k in sorted(neighbours[i] & neighbours[j]):
+            if k <= j:
+                continue
+            triples += 1
+            corner = _corner_of(faces, (i, j, k), meetings, reach, shortest, diameter)
+            if isinstance(corner, str):
+                rejected[corner] += 1
+            else:
+                found.append(corner)
+    census.update(triples=triples, **rejected)
+    if not found:
+        return CornerSearch(Corners.empty(), CornerCensus(**census))
+    apex, axes, convex, edge_convex, edge_length, outward = (np.array(v) for v in zip(*found, strict=True))
+    corners = Corners(apex, axes, convex, edge_convex, edge_length, outward)
+    if occupancy is not None:
+        seen = ~occupancy.sealed(corners.apex, corners.outward)
+        census["hidden"] = int((~seen).sum())
+        corners = corners.subset(np.flatnonzero(seen))
+    before = len(corners)
+    # Rounded corners give several near-identical apexes; distinct corners are at least an
+    # edge apart.
+    corners = _drop_duplicates(corners, 0.5 * shortest)
+    census.update(merged=before - len(corners), corners=len(corners))
+    order = np.lexsort(np.round(corners.apex, 3).T)
+    return CornerSearch(corners.subset(order), CornerCensus(**census))
 
 
 def extract_corners(
@@ -264,102 +323,222 @@ def extract_corners(
     min_edge_length: float | None = None,
     plane_tolerance_deg: float = 8.0,
 ) -> Corners:
-    """Find the 3D corners of ``model``: the points where three planar faces meet.
-
-    The faces are found by growing planar regions over the mesh; two regions meet along an
-    edge where their boundaries come within ``merge_radius`` of each other, directly (a
-    sharp edge) or across a fillet or chamfer narrower than that. Three regions whose
-    normals differ pairwise by more than ``feature_angle_deg`` and that meet pairwise give a
-    corner at the intersection of their planes: at the vertex itself for a sharp corner,
-    at the virtual sharp apex for a rounded or bevelled one.
-
-    Args:
-        model: the CAD mesh (mm).
-        feature_angle_deg: the smallest angle between two faces' normals at a corner.
-            Tessellated curved surfaces bend less than this between facets (and their
-            facets are too thin to count as planar faces anyway).
-        merge_radius: fillets, chamfers and gaps narrower than this (mm) are bridged.
-            Default: 6% of the diameter.
-        min_edge_length: corners with an edge shorter than this (mm) are dropped: tiny
-            steps, grooves and bosses that no image shows as a corner. Default: 3% of the
-            diameter.
-        plane_tolerance_deg: how far a face's normal may turn from its region's seed.
+    """The 3D corners of ``model`` (see :func:`find_corners` and :class:`CornerSettings`).
 
     Returns:
         :class:`Corners`, sorted by apex (z, then y, then x) so that output is stable.
     """
-    diameter = model.diameter
-    reach = 0.06 * diameter if merge_radius is None else float(merge_radius)
-    min_edge_length = 0.03 * diameter if min_edge_length is None else float(min_edge_length)
-    planes = _planar_regions(model, plane_tolerance_deg, min_edge_length, feature_angle_deg)
-    if len(planes) < 3:
-        return Corners.empty()
-
-    # Planes that meet: regions whose boundaries come within reach of each other.
-    distances = _distances_over_surface(model, planes, reach)
-    cos_feature = math.cos(math.radians(feature_angle_deg))
-    meets: dict[tuple[int, int], np.ndarray] = {}
-    for i, j in itertools.combinations(range(len(planes)), 2):
-        if abs(float(planes[i].normal @ planes[j].normal)) > cos_feature:
-            continue
-        boundary = _shared_boundary(planes, distances, i, j, reach)
-        if len(boundary):
-            meets[(i, j)] = boundary
-    neighbours: dict[int, set[int]] = {}
-    for i, j in meets:
-        neighbours.setdefault(i, set()).add(j)
-        neighbours.setdefault(j, set()).add(i)
-
-    found = []
-    for (i, j), _ in meets.items():
-        for k in sorted(neighbours[i] & neighbours[j]):
-            if k <= j:
-                continue
-            corner = _corner_of(planes, (i, j, k), meets, reach, min_edge_length, diameter)
-            if corner is not None:
-                found.append(corner)
-    if not found:
-        return Corners.empty()
-    apex, axes, convex, edge_convex, edge_length, outward = (np.array(v) for v in zip(*found, strict=True))
-    corners = Corners(apex, axes, convex, edge_convex, edge_length, outward)
-    corners = _drop_duplicates(corners, reach)
-    order = np.lexsort(np.round(corners.apex, 3).T)
-    return corners.subset(order)
+    settings = CornerSettings(feature_angle_deg, merge_radius, min_edge_length, plane_tolerance_deg)
+    return find_corners(model, settings).corners
 
 
-def _corner_of(planes, triple, meets, reach, min_edge_length, diameter):
-    """The corner where three planes meet, or None where they do not make one."""
-    normals = np.array([planes[i].normal for i in triple])
+# Outline segments within this angle of two planes' line run along it.
+_PARALLEL_DEG = 15.0
+
+
+def _meetings(
+    faces: list[PlanarFace], reach: float, feature_angle_deg: float, contact: float | None = None
+) -> dict[tuple[int, int], _Meeting]:
+    """The pairs of faces that meet along an edge, and where. With ``contact`` (mm), also
+    where one body stands on another: one face's outline lies on the other's plane, within
+    ``contact``, and the other face runs on under it."""
+    if len(faces) < 2:
+        return {}
+    normals = np.array([f.normal for f in faces])
+    lower = np.array([f.lower for f in faces]) - reach
+    upper = np.array([f.upper for f in faces]) + reach
+    overlap = np.all((lower[:, None] <= upper[None]) & (lower[None] <= upper[:, None]), axis=2)
+    turn = np.abs(normals @ normals.T) < math.cos(math.radians(feature_angle_deg))
+    out = {}
+    for i, j in zip(*np.nonzero(np.triu(overlap & turn, 1)), strict=True):
+        meeting = _meeting(faces[i], faces[j], reach, contact)
+        if meeting is not None:
+            out[(int(i), int(j))] = meeting
+    return out
+
+
+def _meeting(a: PlanarFace, b: PlanarFace, reach: float, contact: float | None) -> _Meeting | None:
+    direction = np.cross(a.normal, b.normal)
+    direction /= np.linalg.norm(direction)
+    # The point of the line nearest the origin: n_a·x = o_a, n_b·x = o_b, d·x = 0.
+    point = np.linalg.solve(np.array([a.normal, b.normal, direction]), [a.offset, b.offset, 0.0])
+    runs_a, side_a = _along(a, point, direction, b.normal, reach)
+    runs_b, side_b = _along(b, point, direction, a.normal, reach)
+    gap = 0.25 * reach  # a T-junction or a short stretch of another face breaks no run
+    runs, convex = np.zeros((0, 2)), np.zeros(0, bool)
+    if len(runs_a) and len(runs_b):
+        runs = _intersect(_union(runs_a, gap), _union(runs_b, gap))
+        convex = np.array(
+            [_side_within(runs_a, side_a, run) < 0 and _side_within(runs_b, side_b, run) < 0 for run in runs], bool
+        )
+    if contact is not None:
+        standing = [_standing(a, b, point, direction, contact), _standing(b, a, point, direction, contact)]
+        standing = [r for r in standing if len(r)]
+        if standing:
+            extra = _union(np.concatenate(standing), gap)
+            runs = np.concatenate([runs, extra])
+            convex = np.concatenate([convex, np.zeros(len(extra), bool)])  # a wall on a floor: concave
+    if not len(runs):
+        return None
+    return _Meeting(point, direction, runs, convex)
+
+
+def _standing(upright: PlanarFace, base: PlanarFace, point, direction, contact) -> np.ndarray:
+    """t intervals (M, 2) where ``upright``'s outline lies on the line and ``base`` runs on
+    under it, on its front side: a wall of one body standing on a face of another."""
+    segments = upright.outline
+    relative = segments - point
+    t = relative @ direction
+    on_line = np.linalg.norm(relative - t[..., None] * direction, axis=2).max(axis=1) <= contact
+    in_front = upright.inward @ base.normal > 0.5
+    keep = on_line & in_front
+    if not keep.any():
+        return np.zeros((0, 2))
+    # The base must run on in front of the upright face, where the corner is seen.
+    ahead = 10.0 * contact * upright.normal
+    quarter = segments[keep, 0] * 0.75 + segments[keep, 1] * 0.25 + ahead
+    three_quarters = segments[keep, 0] * 0.25 + segments[keep, 1] * 0.75 + ahead
+    under = base.covers(quarter, contact) & base.covers(three_quarters, contact)
+    return np.sort(t[keep][under], axis=1)
+
+
+def _along(face: PlanarFace, point, direction, other_normal, reach) -> tuple[np.ndarray, np.ndarray]:
+    """The outline segments of ``face`` that run along the line, as t intervals (M, 2), and
+    for each the side of the other plane the face lies on (inward · other normal, (M,))."""
+    segments = face.outline
+    along = segments[:, 1] - segments[:, 0]
+    length = np.linalg.norm(along, axis=1)
+    parallel = np.abs(along @ direction) > math.cos(math.radians(_PARALLEL_DEG)) * np.maximum(length, 1e-12)
+    relative = segments - point
+    t = relative @ direction  # (S, 2)
+    off = relative - t[..., None] * direction
+    near = np.linalg.norm(off, axis=2).max(axis=1) < reach
+    # The line lies outside the face (or on its outline), not across it: a sheet's far side or
+    # a wall behind a fold runs parallel too, but the line then crosses the face itself.
+    beyond = np.einsum("ij,ij->i", -off.mean(axis=1), face.inward) <= 0.02 * reach
+    keep = parallel & near & beyond & (length > 0)
+    return np.sort(t[keep], axis=1), face.inward[keep] @ other_normal
+
+
+def _union(intervals: np.ndarray, gap: float) -> np.ndarray:
+    """Merge intervals (M, 2) that overlap or lie within ``gap`` of each other."""
+    intervals = intervals[np.argsort(intervals[:, 0])]
+    merged = [list(intervals[0])]
+    for lo, hi in intervals[1:]:
+        if lo <= merged[-1][1] + gap:
+            merged[-1][1] = max(merged[-1][1], hi)
+        else:
+            merged.append([lo, hi])
+    return np.array(merged)
+
+
+def _intersect(first: np.ndarray, second: np.ndarray) -> np.ndarray:
+    """Pairwise intersections of two sets of disjoint intervals, nonempty ones."""
+    lo = np.maximum(first[:, None, 0], second[None, :, 0])
+    hi = np.minimum(first[:, None, 1], second[None, :, 1])
+    good = hi > lo
+    runs = np.stack([lo[good], hi[good]], axis=1)
+    return runs[np.argsort(runs[:, 0])] if len(runs) else runs.reshape(0, 2)
+
+
+def _side_within(intervals: np.ndarray, side: np.ndarray, run: np.ndarray) -> float:
+    inside = (intervals[:, 1] > run[0]) & (intervals[:, 0] < run[1])
+    return float(side[inside].mean()) if inside.any() else float(side.mean())
+
+
+def _corner_of(faces, triple, meetings, reach, min_edge_length, diameter):
+    """The corner where three faces meet, or the reason they make none
+    ("flat", "apart", "short")."""
+    normals = np.array([faces[i].normal for i in triple])
     if abs(np.linalg.det(normals)) < _MIN_SPREAD:
-        return None  # nearly coplanar normals: a fold, not a corner
-    apex = np.linalg.solve(normals, [planes[i].offset for i in triple])
+        return "flat"  # nearly coplanar normals: a fold, not a corner
+    apex = np.linalg.solve(normals, [faces[i].offset for i in triple])
     directions, convex, lengths = [], [], []
     for a, b in ((0, 1), (1, 2), (2, 0)):
-        pa, pb = planes[triple[a]], planes[triple[b]]
-        boundary = meets[tuple(sorted((triple[a], triple[b])))]
-        line = np.cross(pa.normal, pb.normal)
-        line /= np.linalg.norm(line)
-        along = (boundary - apex) @ line
-        off_line = np.linalg.norm((boundary - apex) - np.outer(along, line), axis=1)
-        along = along[off_line < 2 * reach]
-        if len(along) == 0 or np.abs(along).min() > 2 * reach:
-            return None  # the two faces meet, but not near this apex
-        if np.mean(along) < 0:
-            line, along = -line, -along
-        length = float(along.max())
+        meeting = meetings[tuple(sorted((triple[a], triple[b])))]
+        t_apex = float((apex - meeting.point) @ meeting.direction)
+        ahead = meeting.runs[:, 1] - t_apex
+        behind = t_apex - meeting.runs[:, 0]
+        # A run starts at the apex when the apex lies within reach of one of its ends.
+        starts = np.minimum(np.abs(ahead), np.abs(behind)) <= reach
+        inside = (ahead > 0) & (behind > 0)
+        usable = starts | inside
+        if not usable.any():
+            return "apart"
+        reach_ahead = np.where(usable, ahead, -np.inf)
+        reach_behind = np.where(usable, behind, -np.inf)
+        if reach_ahead.max() >= reach_behind.max():
+            index, sign, length = int(np.argmax(reach_ahead)), 1.0, float(reach_ahead.max())
+        else:
+            index, sign, length = int(np.argmax(reach_behind)), -1.0, float(reach_behind.max())
         if length < min_edge_length:
-            return None
-        directions.append(line)
+            return "short"
+        directions.append(sign * meeting.direction)
         lengths.append(min(length, diameter))
-        # Convex edge: each face lies behind the other's plane.
-        convex.append(_signed_side(pa, pb.vertices) + _signed_side(pb, pa.vertices) < 0)
-    # The three edge lines pair the faces (0,1), (1,2), (2,0); each is its own edge.
+        convex.append(bool(meeting.convex[index]))
     directions = np.array(directions)
     axes, order = frame_from_edges(directions)
     outward = normals.sum(0)
     outward /= max(np.linalg.norm(outward), 1e-12)
     edge_convex = np.array(convex)[order]
     return apex, axes, bool(edge_convex.all()), edge_convex, np.array(lengths)[order], outward
+
+
+class _Occupancy:
+    """The model's material and any air sealed inside it, on a voxel grid of ``pitch``, and
+    which outlines another body covers."""
+
+    def __init__(self, mesh: trimesh.Trimesh, pitch: float) -> None:
+        self.pitch = pitch
+        self.origin = mesh.bounds[0] - 8 * pitch
+        self.shape = np.ceil((mesh.bounds[1] + 8 * pitch - self.origin) / pitch).astype(int)
+        shell = np.zeros(self.shape, bool)
+        index = np.floor((_surface_points(mesh, pitch / 2) - self.origin) / pitch).astype(int)
+        shell[tuple(index.T)] = True
+        self.solid = binary_fill_holes(shell)  # the shell, the material inside it, sealed air
+
+    def contains(self, points: np.ndarray) -> np.ndarray:
+        """(N,) True where points (N, 3) fall in material or sealed air."""
+        index = np.floor((points - self.origin) / self.pitch).astype(int)
+        inside = np.all((index >= 0) & (index < self.shape), axis=1)
+        out = np.zeros(len(points), bool)
+        out[inside] = self.solid[tuple(index[inside].T)]
+        return out
+
+    def exposed_outlines(self, faces: list[PlanarFace]) -> list[PlanarFace]:
+        """The faces without the outline segments that another body covers: where a slab sits
+        on another, the lower one's outline runs under it and is no edge anyone sees. A
+        segment is covered when a point above its face, just inside it, falls in a filled
+        cell: in material, or in a gap between bodies narrower than a few cells, which no
+        camera sees into either."""
+        out = []
+        for f in faces:
+            probe = f.outline.mean(axis=1) + 1.5 * self.pitch * f.inward + 2.5 * self.pitch * f.normal
+            seen = ~self.contains(probe)
+            out.append(dataclasses.replace(f, outline=f.outline[seen], inward=f.inward[seen]))
+        return out
+
+    def sealed(self, apex: np.ndarray, outward: np.ndarray) -> np.ndarray:
+        """(N,) True where the air just outside each corner is sealed inside the model."""
+        out = np.ones(len(apex), bool)
+        for distance in (2.5 * self.pitch, 4.5 * self.pitch):
+            out &= self.contains(apex + distance * outward)
+        return out
+
+
+def _surface_points(mesh: trimesh.Trimesh, spacing: float) -> np.ndarray:
+    """(M, 3) points on every triangle, no two neighbours more than ``spacing`` apart: a
+    regular barycentric grid per triangle, as fine as its longest edge needs."""
+    triangles = np.asarray(mesh.triangles, dtype=np.float64)
+    longest = np.linalg.norm(triangles - np.roll(triangles, 1, axis=1), axis=2).max(axis=1)
+    steps = np.maximum(np.ceil(longest / spacing).astype(int), 1)
+    points = [triangles.reshape(-1, 3)]
+    for n in np.unique(steps[steps > 1]):  # a triangle of one step is its vertices
+        i, j = np.meshgrid(np.arange(n + 1), np.arange(n + 1), indexing="ij")
+        keep = i + j <= n
+        weights = np.stack([i[keep], j[keep], n - i[keep] - j[keep]], axis=1) / n  # (K, 3)
+        points.append((weights[None] @ triangles[steps == n]).reshape(-1, 3))
+    return np.concatenate(points)
 
 
 def _drop_duplicates(corners: Corners, radius: float) -> Corners:

@@ -52,12 +52,16 @@ class CadModel:
         faces: (F, 3) int64 vertex indices, counter-clockwise seen from outside.
         name: a label (the file stem by default).
         path: where it was read from, if anywhere.
+        brep_faces: for a model read from a STEP file, the B-rep's planar faces
+            (:class:`cornet.step.BrepFaces`): the corner search takes its faces from them
+            instead of finding them again on the mesh.
     """
 
     vertices: np.ndarray
     faces: np.ndarray
     name: str = "model"
     path: Path | None = None
+    brep_faces: object | None = None
 
     def __post_init__(self) -> None:
         self.vertices = np.ascontiguousarray(self.vertices, dtype=np.float64)
@@ -154,7 +158,10 @@ def _unit_problem(diam: float, path: Path) -> str | None:
 
 
 def load_mesh(path: str | Path, scale: float | None = None, name: str | None = None) -> CadModel:
-    """Read a CAD mesh (PLY, OBJ, STL, OFF, GLB, ...) as a :class:`CadModel` in millimetres.
+    """Read a CAD file (PLY, OBJ, STL, OFF, GLB, ..., or STEP) as a :class:`CadModel` in mm.
+
+    A STEP file (.step, .stp) is read with its B-rep (:func:`cornet.step.load_step`, the
+    optional extra ``cornet[step]``): its unit is in the file.
 
     Args:
         path: the file.
@@ -167,6 +174,10 @@ def load_mesh(path: str | Path, scale: float | None = None, name: str | None = N
             or a size that suggests another unit.
     """
     path = Path(path)
+    if path.suffix.lower() in (".step", ".stp"):
+        from cornet.step import load_step
+
+        return load_step(path, scale=scale, name=name)
     loaded = _read_file(path)
     if isinstance(loaded, trimesh.Scene):
         geometries = [g for g in loaded.dump() if isinstance(g, trimesh.Trimesh)]
@@ -186,8 +197,10 @@ def load_mesh(path: str | Path, scale: float | None = None, name: str | None = N
         raise MeshError(f"{path}: vertex coordinates are not finite")
 
     vertices = np.asarray(mesh.vertices, dtype=np.float64)
+    size = None
     if scale is None:
-        problem = _unit_problem(diameter(vertices), path)
+        size = diameter(vertices)
+        problem = _unit_problem(size, path)
         if problem:
             raise MeshError(problem)
     else:
@@ -210,7 +223,10 @@ def load_mesh(path: str | Path, scale: float | None = None, name: str | None = N
             MeshWarning,
             stacklevel=2,
         )
-    return CadModel(vertices, np.asarray(mesh.faces), name=name or path.stem, path=path)
+    model = CadModel(vertices, np.asarray(mesh.faces), name=name or path.stem, path=path)
+    if size is not None:
+        model.__dict__["diameter"] = size  # measured above, on the same vertices
+    return model
 
 
 def _read_file(path: Path):

@@ -99,6 +99,23 @@ def _append_csv(path: Path, row: dict) -> None:
         writer.writerow(row)
 
 
+def _truncate_log(path: Path, step: int) -> None:
+    """Drop the rows of a training log after ``step`` (written, then lost with a killed run)."""
+    if not path.exists():
+        return
+    with path.open(newline="") as stream:
+        rows = list(csv.DictReader(stream))
+    kept = [row for row in rows if int(row["step"]) <= step]
+    if len(kept) == len(rows) or not rows:
+        return
+    temporary = path.with_suffix(".csv.tmp")
+    with temporary.open("w", newline="") as stream:
+        writer = csv.DictWriter(stream, fieldnames=list(rows[0]))
+        writer.writeheader()
+        writer.writerows(kept)
+    temporary.replace(path)
+
+
 def plot_curves(run: Path) -> Path | None:
     """curves.png: smoothed losses and validation figures against steps."""
     import matplotlib
@@ -225,6 +242,8 @@ def train(settings: TrainSettings, resume: bool = False, progress: bool = True) 
         torch.set_rng_state(state["torch_rng"])
     run.mkdir(parents=True, exist_ok=True)
     write_json(settings_path, dataclasses.asdict(settings))
+    if resume:
+        _truncate_log(run / "train_log.csv", step)  # steps after last.pt are done again
 
     dataset = CornerTrainingSet(samples, crop=settings.crop, seed=settings.seed)
     steps_per_epoch = len(dataset) // settings.batch_size
@@ -273,6 +292,9 @@ def train(settings: TrainSettings, resume: bool = False, progress: bool = True) 
                 collate_fn=collate,
                 num_workers=settings.workers,
                 drop_last=True,
+                # Its own generator: a loader made at a resume must not draw from the global
+                # RNG that the RPN's sampling uses, or a resumed run would part from the original.
+                generator=torch.Generator().manual_seed(settings.seed * 1_000_003 + epoch),
             )
             for images, targets in loader:
                 factor = _learning_rate_factor(step, settings)

@@ -28,7 +28,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from cornet.corners import Corners
+from cornet.corners import PERMUTATIONS, Corners
 from cornet.errors import CornetError
 from cornet.eval.metrics import mask_iou
 from cornet.geometry import Camera, Pose, rotation_angle
@@ -281,9 +281,12 @@ def estimate_poses(
                          settings.cluster_distance * diameter)  # fmt: skip
     if len(top):
         anchors = []
+        control = corners.control_points(settings.spacing)
         for k in top:
             members = np.flatnonzero(refined_inliers[candidates[k]])
-            anchors.append((corners.apex[refined_matches.corner[candidates[k], members]], detected[members, 0]))
+            sigmas = refined_matches.sigma[candidates[k], members]
+            seen = [detected[j][PERMUTATIONS[s]] for j, s in zip(members, sigmas, strict=True)]
+            anchors.append((control[refined_matches.corner[candidates[k], members]], np.reshape(seen, (-1, 7, 2))))
         refined_poses, scores[top], replaced = refine_where_better(
             model, [poses[k] for k in top], scores[top], image, gradient, camera, settings.image_refine,
             settings.score_crop, settings.orientation_score, anchors, scoring_model,

@@ -210,24 +210,51 @@ def refine_to_image(
 # χ² with 6 degrees of freedom (a pose), 95%: how much worse a pose may explain its corners
 # than their own best fit before it contradicts them.
 _CHI2_6DOF_95 = 12.6
+# Arms at most this many times noisier than the apexes count in the test below.
+_PRECISE_ARMS = 2.0
+# Fewer corners than this fit their pose so closely that their residuals say little of the noise.
+_CORNERS_FOR_ARM_NOISE = 6
 
 
 def consistent_with_corners(
     start: Pose, end: Pose, model_points: np.ndarray, image_points: np.ndarray, camera: Camera
 ) -> bool:
-    """Whether ``end`` explains the corner apexes ``image_points`` (M, 2) of ``model_points``
-    (M, 3) about as well as ``start``, their least-squares pose, did: the growth of the
-    squared reprojection errors, in units of the apexes' noise (estimated from the median
-    error at ``start``), stays within what six degrees of freedom explain 95% of the time.
-    Apexes off by more than three times the noise at ``start`` (inliers by chance) are left out.
+    """Whether ``end`` explains the corners' points about as well as ``start``, their
+    least-squares pose, did: the growth of the squared reprojection errors, each point in
+    units of its kind's noise, stays within what six degrees of freedom explain 95% of the
+    time. The kinds are apexes (column 0) and the other control points, each with its noise
+    estimated from its median error at ``start``. The other points count only where there are
+    enough corners (6) to tell their noise and they are nearly as precise as the apexes:
+    then they fix depth, which apexes alone hardly do; a
+    detector's usual arms are several times rougher, and biased, and would only hold the pose
+    to their bias. Points off by more than three times their noise at ``start`` (inliers by
+    chance) are left out.
+
+    Args:
+        model_points: (M, K, 3), K = 1 (apexes) or 7 (control points, apex first).
+        image_points: (M, K, 2), in the same order.
     """
+    model_points = np.asarray(model_points, dtype=np.float64).reshape(len(model_points), -1, 3)
+    image_points = np.asarray(image_points, dtype=np.float64).reshape(len(image_points), -1, 2)
     if len(model_points) == 0:
         return True
-    before = np.linalg.norm(project(model_points, start, camera) - image_points, axis=1)
-    after = np.linalg.norm(project(model_points, end, camera) - image_points, axis=1)
-    sigma = max(float(np.median(before)) / 1.177, 0.25)  # the median of a 2D Gaussian's norm is 1.177 σ
-    kept = before < 3 * sigma * 1.177
-    return float(np.sum(after[kept] ** 2 - before[kept] ** 2)) / sigma**2 <= _CHI2_6DOF_95
+    flat = model_points.reshape(-1, 3)
+    shape = model_points.shape[:2]
+    before = np.linalg.norm(project(flat, start, camera).reshape(*shape, 2) - image_points, axis=2)
+    after = np.linalg.norm(project(flat, end, camera).reshape(*shape, 2) - image_points, axis=2)
+
+    def noise(errors: np.ndarray) -> float:
+        return max(float(np.median(errors)) / 1.177, 0.25)  # the median of a 2D Gaussian's norm is 1.177 σ
+
+    kinds = [(before[:, 0], after[:, 0], noise(before[:, 0]))]
+    arms_known = before.shape[1] > 1 and len(before) >= _CORNERS_FOR_ARM_NOISE
+    if arms_known and noise(before[:, 1:]) <= _PRECISE_ARMS * kinds[0][2]:
+        kinds.append((before[:, 1:].ravel(), after[:, 1:].ravel(), noise(before[:, 1:])))
+    growth = 0.0
+    for b, a, sigma in kinds:
+        kept = b < 3 * sigma * 1.177
+        growth += float(np.sum(a[kept] ** 2 - b[kept] ** 2)) / sigma**2
+    return growth <= _CHI2_6DOF_95
 
 
 def refine_where_better(
@@ -245,8 +272,8 @@ def refine_where_better(
 ) -> tuple[list[Pose], np.ndarray, np.ndarray]:
     """Refine each pose (:func:`refine_to_image`) and keep the result where its gradient score
     beats the pose's ``scores`` (N,), computed with the same ``crop`` and ``orientation``, and
-    where it does not contradict the pose's ``anchors``: the (model points (M, 3), image
-    points (M, 2)) it was found from, the apexes of its inlier corners
+    where it does not contradict the pose's ``anchors``: the (model points (M, K, 3), image
+    points (M, K, 2)) it was found from, the control points of its inlier corners
     (:func:`consistent_with_corners`). Where the corners were precise, they hold the pose
     (edges fix depth weakly); where they were rough, the image is free to correct it.
 
