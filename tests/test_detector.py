@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import signal
 import subprocess
 import sys
@@ -14,7 +15,15 @@ import torch
 from cornet.assets import TLESS_MODELS
 from cornet.data.corner_dataset import CornerTrainingSet, collate, crop_corners, read_corner_samples
 from cornet.detector.checkpoint import CheckpointError, load_model, read_checkpoint, save_checkpoint
-from cornet.detector.model import DetectorConfig, build_model, decode_points, encode_points
+from cornet.detector.model import (
+    DetectorConfig,
+    HeatmapPointHead,
+    build_model,
+    decode_points,
+    encode_points,
+    grow_boxes,
+)
+from cornet.detector.train import _initialise_from
 from cornet.synth.dataset import SynthJob, synthesize
 from cornet.synth.scene import SceneSettings
 
@@ -44,14 +53,15 @@ def test_control_point_codes_decode_to_the_same_image_points():
     assert torch.allclose(encode_points(corners, boxes).abs(), torch.full((20, 7, 2), 0.5, dtype=torch.float64))
 
 
-def test_losses_are_finite_and_fall_when_overfitting_one_image(tiny_dataset):
+@pytest.mark.parametrize("point_head", ["fc", "heatmap"])
+def test_losses_are_finite_and_fall_when_overfitting_one_image(tiny_dataset, point_head):
     torch.manual_seed(0)
     samples, _ = read_corner_samples(tiny_dataset)
     sample = max(samples, key=lambda s: len(s.boxes))
     dataset = CornerTrainingSet([sample], crop=(288, 288), seed=0, augment=False)
     images, targets = collate([dataset[0]])
     assert len(targets[0]["boxes"]) > 0
-    model = build_model(TINY)
+    model = build_model(dataclasses.replace(TINY, point_head=point_head))
     model.train()
     optimizer = torch.optim.AdamW([p for p in model.parameters() if p.requires_grad], lr=1e-3)
     history = []
@@ -76,6 +86,39 @@ def test_losses_are_finite_and_fall_when_overfitting_one_image(tiny_dataset):
 
     assert mean(history[-3:]) < 0.7 * mean(history[:3])
     assert mean(history[-3:], "loss_points") < 0.7 * mean(history[:3], "loss_points")
+
+
+def test_heatmap_head_puts_each_point_at_the_peak_of_its_map_within_the_grown_box():
+    head = HeatmapPointHead(in_channels=8)
+    logits = torch.full((1, 7, 28, 28), -50.0)
+    peaks = [(0, 0), (27, 27), (13, 20), (5, 9), (14, 14), (27, 0), (0, 27)]  # (row, column)
+    for k, (row, column) in enumerate(peaks):
+        logits[0, k, row, column] = 50.0
+    head.heatmaps = lambda features: logits  # the soft-argmax alone
+    codes = head(torch.zeros(1, 8, 14, 14))[0]
+    expected = [((c + 0.5) / 28 - 0.5, (r + 0.5) / 28 - 0.5) for r, c in peaks]
+    assert torch.allclose(codes, torch.tensor(expected), atol=1e-5)
+    # Pooled over the box grown 1.5×: a map's edge reaches beyond the box itself.
+    box = torch.tensor([[10.0, 20.0, 50.0, 60.0]])
+    grown = grow_boxes(box, head.pool_scale)
+    assert torch.allclose(grown, torch.tensor([[0.0, 10.0, 60.0, 70.0]]))
+    edge = decode_points(codes[None] * head.pool_scale, box)[0]
+    assert edge[0, 0] < box[0, 0] and edge[1, 1] > box[0, 3]
+
+
+def test_fine_tuning_starts_from_the_weights_that_fit_and_a_new_point_head(tmp_path, capsys):
+    torch.manual_seed(2)
+    source = build_model(TINY)
+    save_checkpoint(tmp_path / "fc.pt", source, TINY, spacing=20.0, input_size=(384, 384))
+    target = build_model(dataclasses.replace(TINY, point_head="heatmap"), pretrained_backbone=False)
+    _initialise_from(target, str(tmp_path / "fc.pt"), spacing=20.0)
+    own, theirs = target.state_dict(), source.state_dict()
+    for shared in ("backbone.fpn.layer_blocks.0.0.weight", "roi_heads.box_predictor.cls_score.weight"):
+        assert torch.equal(own[shared], theirs[shared])
+    assert not any(k.startswith("roi_heads.point_head.convs") for k in theirs)
+    assert "new: roi_heads.point_head" in capsys.readouterr().out
+    with pytest.raises(CheckpointError, match=r"spacing 20\.0, the data has 25\.0"):
+        _initialise_from(target, str(tmp_path / "fc.pt"), spacing=25.0)
 
 
 def test_checkpoint_round_trip_gives_identical_outputs(tmp_path):

@@ -34,9 +34,7 @@ def _add_corners(sub) -> None:
             "docs/formats.md) and, optionally, a picture of the model with apex and axes drawn."
         ),
     )
-    p.add_argument(
-        "model", help="CAD file: a mesh (PLY, OBJ, STL, ...) in millimetres, or STEP (with cornet[step])"
-    )
+    p.add_argument("model", help="CAD file: a mesh (PLY, OBJ, STL, ...) in millimetres, or STEP (with cornet[step])")
     p.add_argument("--out", default="corners.json", help="JSON output (default: %(default)s)")
     p.add_argument("--image", help="PNG picture of the corners (default: none)")
     p.add_argument(
@@ -308,7 +306,8 @@ def _add_train(sub) -> None:
             "Shows progress, checkpoints RUN/last.pt every --checkpoint-every steps and on Ctrl-C, "
             "resumes with --resume, logs RUN/train_log.csv and RUN/val_log.csv, plots RUN/curves.png. "
             "RUN/detector.pt is the half-precision file to ship. With --eval-only, prints AP50, "
-            "recall and control-point errors of --checkpoint on the --val sets."
+            "recall and control-point errors of --checkpoint on the --val sets, and a breakdown "
+            "(share of positives detected, apex error, arm angle and length) by visible fraction."
         ),
     )
     p.add_argument("--data", help="training dataset (from cornet synth)")
@@ -324,6 +323,9 @@ def _add_train(sub) -> None:
     p.add_argument("--steps", type=int, default=40000, help="total optimisation steps (default: %(default)s)")
     p.add_argument("--batch-size", type=int, default=2, help="images per step (default: %(default)s)")
     p.add_argument("--lr", type=float, default=2e-4, help="AdamW learning rate (default: %(default)s)")
+    p.add_argument(
+        "--warmup-steps", type=int, default=500, help="steps of linear learning-rate warm-up (default: %(default)s)"
+    )
     p.add_argument("--crop", type=int, default=448, help="square training crop, pixels (default: %(default)s)")
     p.add_argument("--seed", type=int, default=0, help="data order and augmentation seed (default: %(default)s)")
     p.add_argument("--checkpoint-every", type=int, default=250, help="steps between checkpoints (default: %(default)s)")
@@ -337,6 +339,19 @@ def _add_train(sub) -> None:
         choices=["efficientnet_lite0", "resnet50"],
         help="efficientnet_lite0 (ImageNet weights bundled) or resnet50 (from scratch; for a GPU)",
     )
+    p.add_argument(
+        "--point-head",
+        default="fc",
+        choices=["fc", "heatmap"],
+        help="control-point branch: fc (the paper's perceptron) or heatmap (soft-argmax maps) (default: %(default)s)",
+    )
+    p.add_argument(
+        "--point-rois",
+        type=int,
+        default=256,
+        help="positive RoIs per image that train the control points (default: %(default)s)",
+    )
+    p.add_argument("--init", help="start from this checkpoint's weights where they fit (fine-tuning)")
     p.add_argument("--eval-only", action="store_true", help="evaluate --checkpoint on the --val sets and stop")
     p.add_argument("--checkpoint", help="checkpoint for --eval-only (default: the shipped detector)")
     p.set_defaults(run=_run_train)
@@ -347,6 +362,7 @@ def _run_train(args) -> int:
         from cornet.data.corner_dataset import read_corner_samples
         from cornet.detector.checkpoint import load_model
         from cornet.detector.infer import DEFAULT_CHECKPOINT
+        from cornet.detector.metrics import format_breakdown
         from cornet.detector.train import evaluate
 
         if not args.val:
@@ -354,17 +370,25 @@ def _run_train(args) -> int:
         checkpoint = args.checkpoint or DEFAULT_CHECKPOINT
         model, payload = load_model(checkpoint, args.device)
         print(f"{checkpoint}: step {payload.get('step', '?')}, spacing {payload['spacing']} mm")
+        tables = []
         print("| set | corners | AP50 | recall | median point error (px) | p90 point error (px) |")
         print("|---|---|---|---|---|---|")
         for path in args.val:
             samples, spacing = read_corner_samples(path)
             if spacing != payload["spacing"]:
                 raise CornetError(f"{path}: spacing {spacing} mm, the checkpoint's is {payload['spacing']} mm")
-            f = evaluate(model, samples, args.device, args.val_images)
+            result = evaluate(model, samples, args.device, args.val_images)
+            f = result.figures
             print(
                 f"| {Path(path).name} | {int(f['corners'])} | {f['ap50']:.3f} | {f['recall']:.3f} | "
                 f"{f['point_error_median']:.2f} | {f['point_error_p90']:.2f} |"
             )
+            tables.append(format_breakdown(Path(path).name, result.breakdown))
+        print(
+            "\nLabelled positives with a detection (score >= 0.5, apex within 8 px), under its best "
+            "ordering; arm = apex -> control point in the image:"
+        )
+        print("\n\n".join(tables))
         return 0
     from cornet.detector.train import TrainSettings, train
 
@@ -377,6 +401,7 @@ def _run_train(args) -> int:
         steps=args.steps,
         batch_size=args.batch_size,
         lr=args.lr,
+        warmup_steps=args.warmup_steps,
         crop=(args.crop, args.crop),
         seed=args.seed,
         device=args.device,
@@ -387,6 +412,9 @@ def _run_train(args) -> int:
         threads=args.threads,
         backbone=args.backbone,
         pretrained=args.backbone == "efficientnet_lite0",
+        point_head=args.point_head,
+        point_rois_per_image=args.point_rois,
+        init=args.init or "",
     )
     if args.device.startswith("cuda"):
         import torch
@@ -395,6 +423,41 @@ def _run_train(args) -> int:
             raise CornetError("--device cuda: no CUDA device is available here")
     train(settings, resume=args.resume)
     print(f"{args.out}: checkpoints last.pt (resume) and detector.pt (ship); curves.png")
+    return 0
+
+
+def _add_runtime(p) -> None:
+    p.add_argument(
+        "--runtime",
+        choices=["torch", "onnx"],
+        default="torch",
+        help="run the detector with torch, or its ONNX graph with onnxruntime (cornet[onnx]; --checkpoint "
+        "may then be an .onnx file, a .pt is exported once to the cache) (default: %(default)s)",
+    )
+
+
+def _add_export(sub) -> None:
+    p = sub.add_parser(
+        "export",
+        help="export the corner detector as one ONNX graph",
+        description=(
+            "Write the whole detector (backbone, RPN, RoI heads, control-point branch, NMS) as one ONNX "
+            "graph taking an RGB image of any size, for onnxruntime (pip install 'cornet[onnx]'); run it "
+            "with --runtime onnx --checkpoint FILE.onnx."
+        ),
+    )
+    p.add_argument("--onnx", required=True, help="ONNX file to write")
+    p.add_argument("--checkpoint", help="detector checkpoint (default: the shipped one)")
+    p.set_defaults(run=_run_export)
+
+
+def _run_export(args) -> int:
+    from cornet.detector.infer import DEFAULT_CHECKPOINT
+    from cornet.detector.onnx_graph import export_onnx
+
+    checkpoint = args.checkpoint or DEFAULT_CHECKPOINT
+    path = export_onnx(checkpoint, args.onnx)
+    print(f"{checkpoint} -> {path} ({path.stat().st_size / 2**20:.1f} MiB)")
     return 0
 
 
@@ -410,6 +473,7 @@ def _add_detect(sub) -> None:
     p.add_argument("--checkpoint", help="detector checkpoint (default: the shipped one)")
     p.add_argument("--score", type=float, default=0.3, help="minimum score (default: %(default)s)")
     p.add_argument("--device", default="cpu", help="cpu or cuda (default: %(default)s)")
+    _add_runtime(p)
     p.set_defaults(run=_run_detect)
 
 
@@ -418,7 +482,7 @@ def _run_detect(args) -> int:
     from cornet.io import read_image, write_json
 
     image = read_image(args.image)
-    detector = Detector(args.checkpoint, args.device, score_threshold=args.score)
+    detector = Detector(args.checkpoint, args.device, score_threshold=args.score, runtime=args.runtime)
     start = time.perf_counter()
     detections = detector.detect(image)
     elapsed = time.perf_counter() - start
@@ -457,6 +521,7 @@ def _add_estimate(sub) -> None:
     p.add_argument("--max-poses", type=int, default=5, help="poses to keep, best first (default: %(default)s)")
     p.add_argument("--scale", type=float, help="factor from the model file's unit to mm")
     p.add_argument("--device", default="cpu", help="cpu or cuda (default: %(default)s)")
+    _add_runtime(p)
     p.set_defaults(run=_run_estimate)
 
 
@@ -481,7 +546,7 @@ def _run_estimate(args) -> int:
         detections = Detections.from_json(data, args.detections)
         spacing = float(data.get("spacing", DEFAULT_SPACING_MM))
     else:
-        detector = Detector(args.checkpoint, args.device)
+        detector = Detector(args.checkpoint, args.device, runtime=args.runtime)
         spacing = detector.spacing
     settings = replace(PoseSettings(spacing=spacing), max_results=args.max_poses)
     result = run_image(image, camera, [target], detector, detections, settings)
@@ -580,6 +645,7 @@ def _add_eval(sub) -> None:
     p.add_argument("--overlays", type=int, default=3, help="overlay images per target (default: %(default)s)")
     p.add_argument("--min-visib", type=float, default=0.1, help="skip instances less visible (default: %(default)s)")
     p.add_argument("--device", default="cpu", help="cpu or cuda (default: %(default)s)")
+    _add_runtime(p)
     p.set_defaults(run=_run_eval)
 
 
@@ -615,7 +681,9 @@ def _run_eval(args) -> int:
     else:
         targets = parse_targets(args.targets) if args.targets else list(PAPER_TARGETS)
         tasks = image_tasks(dataset, targets, args.max_images)
-        entries = run_evaluation(dataset, tasks, out, args.checkpoint, args.workers, args.device)
+        entries = run_evaluation(
+            dataset, tasks, out, args.checkpoint, args.workers, args.device, runtime=args.runtime
+        )
         estimates = estimates_of(entries)
         csv_path = write_results(out / f"cornet_{dataset.root.name}-{args.split}.csv", estimates)
         print(f"BOP results -> {csv_path}")
@@ -713,6 +781,7 @@ _SUBCOMMANDS = [
     _add_synth,
     _add_train,
     _add_detect,
+    _add_export,
     _add_estimate,
     _add_eval,
     _add_demo,

@@ -23,12 +23,14 @@ MIN_SEPARATION = 0.35
 
 @dataclass(frozen=True)
 class CornerSample:
-    """One image's corners: boxes (N, 4) [x0, y0, x1, y1], points (N, 7, 2), obj ids (N,)."""
+    """One image's corners: boxes (N, 4) [x0, y0, x1, y1], points (N, 7, 2), obj ids (N,),
+    visible fractions (N,)."""
 
     rgb_path: Path
     boxes: np.ndarray
     points: np.ndarray
     obj_ids: np.ndarray
+    visible: np.ndarray
 
 
 def separate(corners: list[dict], min_separation: float) -> list[dict]:
@@ -96,7 +98,8 @@ def read_corner_samples(
                 -1, 7, 2
             )
             obj_ids = np.array([c["obj_id"] for c in positives], np.int64)
-            samples.append(CornerSample(rgb, boxes, points, obj_ids))
+            visible = np.array([c["visible_fraction"] for c in positives], np.float32)
+            samples.append(CornerSample(rgb, boxes, points, obj_ids, visible))
     if not samples:
         raise InputError(f"{split_dir}: no complete scene with corner labels")
     return samples, float(spacing)

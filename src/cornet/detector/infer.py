@@ -69,8 +69,17 @@ class Detections:
         return Detections(boxes, scores, points)
 
 
+RUNTIMES = ("torch", "onnx")
+
+
 class Detector:
-    """A corner detector loaded from a checkpoint (default: the one shipped with cornet)."""
+    """A corner detector loaded from a checkpoint (default: the one shipped with cornet).
+
+    ``runtime="onnx"`` runs the detector's ONNX graph with onnxruntime (``cornet[onnx]``):
+    ``checkpoint`` may then be an ``.onnx`` file from ``cornet export --onnx``, or a ``.pt``
+    checkpoint, exported once into the user's cache. The graph holds the NMS threshold of
+    its export.
+    """
 
     def __init__(
         self,
@@ -78,13 +87,29 @@ class Detector:
         device: str = "cpu",
         score_threshold: float = 0.3,
         nms_threshold: float = DetectorConfig.nms_threshold,
+        runtime: str = "torch",
     ):
         path = Path(checkpoint) if checkpoint else DEFAULT_CHECKPOINT
+        if runtime not in RUNTIMES:
+            raise CornetError(f"runtime must be one of {RUNTIMES}, got {runtime!r}")
         if device.startswith("cuda") and not torch.cuda.is_available():
             raise CornetError("--device cuda: no CUDA device is available here")
-        self.model, payload = load_model(path, device, nms_threshold)
+        if runtime == "onnx":
+            from cornet.detector.onnx_graph import OnnxDetectorModel, cached_export
+
+            if device != "cpu":
+                raise CornetError(f"the ONNX runtime runs on the CPU here, not {device}")
+            if nms_threshold != DetectorConfig.nms_threshold:
+                raise CornetError("the ONNX graph holds the NMS threshold of its export; use the torch runtime")
+            self.model = OnnxDetectorModel(path if path.suffix == ".onnx" else cached_export(path))
+            self.spacing = self.model.spacing
+        else:
+            if path.suffix == ".onnx":
+                raise CornetError(f"{path}: an ONNX graph; run it with --runtime onnx")
+            self.model, payload = load_model(path, device, nms_threshold)
+            self.spacing = float(payload["spacing"])
         self.device = device
-        self.spacing = float(payload["spacing"])
+        self.runtime = runtime
         self.checkpoint = path
         self.score_threshold = score_threshold
 

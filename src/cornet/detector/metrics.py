@@ -1,8 +1,19 @@
-"""Corner detection figures: AP at IoU 0.5, recall of visible corners, control-point error.
+"""Corner detection figures: AP at IoU 0.5, recall of visible corners, control-point error,
+and a breakdown of where the control points go wrong.
 
 The control-point error of a detection is the mean distance (pixels) of its 7 points to the
 matched ground truth, taking the best of the three cyclic relabellings {I, Σ1, Σ2}: the pose
 search tries all three, so an ordering the network chose differently costs nothing there.
+
+The breakdown (:class:`PointBreakdown`) starts from the labelled positives instead of the
+boxes: a positive is *detected* when a detection scored ≥ 0.5 has its apex within 8 px (one
+detection per positive, nearest first). For each detected positive, under its best ordering:
+the apex error; for each of the six arms (apex → control point) the angle between the
+predicted and the true arm in the image and the length factor (predicted / true length, or its
+inverse, whichever is ≥ 1); and whether a mirrored order (two axes swapped, which no rotation
+of the corner gives and the pose search never tries) would fit better. Grouped by the
+corner's visible fraction, since partly hidden corners are where a detector is expected to do
+worst, and by its mean projected arm length (far, middle, near corners).
 """
 
 from __future__ import annotations
@@ -10,6 +21,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
+from scipy.optimize import linear_sum_assignment
 from torchvision.ops import box_iou
 
 from cornet.corners import PERMUTATIONS
@@ -18,6 +30,155 @@ from cornet.corners import PERMUTATIONS
 def point_error(predicted: np.ndarray, truth: np.ndarray) -> float:
     """Mean distance between (7, 2) point sets, minimised over the Σ relabellings."""
     return float(min(np.linalg.norm(predicted[list(p)] - truth, axis=1).mean() for p in PERMUTATIONS))
+
+
+MIRRORED = tuple(np.array([0, 1, 3, 2, 4, 6, 5])[p] for p in PERMUTATIONS)
+"""The three non-cyclic orders: axes 2 and 3 swapped, then I, Σ1, Σ2."""
+
+
+def _order_error(predicted: np.ndarray, truth: np.ndarray, orders) -> float:
+    candidates = predicted[np.stack(orders)]  # (3, 7, 2)
+    return float(np.linalg.norm(candidates - truth, axis=2).mean(axis=1).min())
+
+
+def best_relabelling(predicted: np.ndarray, truth: np.ndarray) -> np.ndarray:
+    """``predicted`` (7, 2) relabelled by the Σ ordering nearest to ``truth`` (7, 2)."""
+    candidates = predicted[np.stack(PERMUTATIONS)]  # (3, 7, 2)
+    errors = np.linalg.norm(candidates - truth, axis=2).mean(axis=1)
+    return candidates[int(np.argmin(errors))]
+
+
+def arm_errors(predicted: np.ndarray, truth: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per arm (apex → point k, k = 1..6) of two (7, 2) point sets: angle between predicted and
+    true arm (degrees, 0–180) and length factor max(r, 1/r) of r = predicted / true length."""
+    predicted_arms = predicted[1:] - predicted[:1]
+    true_arms = truth[1:] - truth[:1]
+    cross = true_arms[:, 0] * predicted_arms[:, 1] - true_arms[:, 1] * predicted_arms[:, 0]
+    angles = np.degrees(np.abs(np.arctan2(cross, np.sum(true_arms * predicted_arms, axis=1))))
+    ratio = np.linalg.norm(predicted_arms, axis=1) / np.maximum(np.linalg.norm(true_arms, axis=1), 1e-6)
+    return angles, np.exp(np.abs(np.log(np.maximum(ratio, 1e-6))))
+
+
+VISIBLE_GROUPS = ((0.0, 0.8, "visible 50–80%"), (0.8, 0.99, "visible 80–99%"), (0.99, 1.01, "unoccluded"))
+ARM_GROUPS = ((0.0, 20.0, "arms < 20 px (far)"), (20.0, 28.0, "arms 20–28 px"), (28.0, np.inf, "arms > 28 px (near)"))
+
+
+@dataclass(frozen=True)
+class BreakdownRow:
+    """Figures of one group of labelled positives (NaN where nothing was detected)."""
+
+    group: str
+    positives: int
+    detected: float  # share of positives with a detection
+    point_median: float
+    point_p90: float
+    apex_median: float
+    angle_median: float  # degrees, over arms
+    angle_p90: float
+    length_median: float  # factor ≥ 1, over arms
+    length_p90: float
+    mirrored: float  # share of detected positives that a mirrored order fits better
+
+
+def _quantile(values: list[float] | np.ndarray, q: float) -> float:
+    return float(np.percentile(values, q)) if len(values) else float("nan")
+
+
+@dataclass
+class PointBreakdown:
+    """Accumulates, over images, each labelled positive's best detection (see module doc)."""
+
+    max_apex_distance: float = 8.0
+    min_score: float = 0.5
+    visible: list[float] = field(default_factory=list)
+    arm_px: list[float] = field(default_factory=list)  # mean true projected arm, per positive
+    detected: list[bool] = field(default_factory=list)
+    point_errors: list[float] = field(default_factory=list)  # per detected positive
+    apex_errors: list[float] = field(default_factory=list)
+    angles: list[np.ndarray] = field(default_factory=list)  # (6,) per detected positive
+    lengths: list[np.ndarray] = field(default_factory=list)
+    mirrored: list[bool] = field(default_factory=list)
+    detected_visible: list[float] = field(default_factory=list)
+    detected_arm_px: list[float] = field(default_factory=list)
+
+    def add(self, scores: np.ndarray, points: np.ndarray, gt_points: np.ndarray, gt_visible: np.ndarray) -> None:
+        """One image: detections ``scores`` (D,), ``points`` (D, 7, 2); positives (G, 7, 2), (G,)."""
+        chosen = points[scores >= self.min_score]
+        arm_px = np.linalg.norm(gt_points[:, 1:] - gt_points[:, :1], axis=2).mean(axis=1)
+        found = np.zeros(len(gt_points), bool)
+        if len(chosen) and len(gt_points):
+            distance = np.linalg.norm(gt_points[:, None, 0] - chosen[None, :, 0], axis=2)  # (G, D)
+            rows, cols = linear_sum_assignment(np.where(distance <= self.max_apex_distance, distance, 1e6))
+            for g, d in zip(rows, cols, strict=True):
+                if distance[g, d] > self.max_apex_distance:
+                    continue
+                found[g] = True
+                predicted = best_relabelling(chosen[d], gt_points[g])
+                angles, lengths = arm_errors(predicted, gt_points[g])
+                self.point_errors.append(float(np.linalg.norm(predicted - gt_points[g], axis=1).mean()))
+                self.apex_errors.append(float(np.linalg.norm(predicted[0] - gt_points[g, 0])))
+                self.angles.append(angles)
+                self.lengths.append(lengths)
+                cyclic = _order_error(chosen[d], gt_points[g], PERMUTATIONS)
+                self.mirrored.append(_order_error(chosen[d], gt_points[g], MIRRORED) < cyclic)
+                self.detected_visible.append(float(gt_visible[g]))
+                self.detected_arm_px.append(float(arm_px[g]))
+        self.visible.extend(float(v) for v in gt_visible)
+        self.arm_px.extend(float(a) for a in arm_px)
+        self.detected.extend(bool(f) for f in found)
+
+    def _row(self, group: str, among: np.ndarray, detected_among: np.ndarray) -> BreakdownRow:
+        angles = np.concatenate([self.angles[i] for i in np.flatnonzero(detected_among)] or [np.zeros(0)])
+        lengths = np.concatenate([self.lengths[i] for i in np.flatnonzero(detected_among)] or [np.zeros(0)])
+        points = np.asarray(self.point_errors)[detected_among]
+        return BreakdownRow(
+            group=group,
+            positives=int(among.sum()),
+            detected=float(np.asarray(self.detected)[among].mean()) if among.any() else float("nan"),
+            point_median=_quantile(points, 50),
+            point_p90=_quantile(points, 90),
+            apex_median=_quantile(np.asarray(self.apex_errors)[detected_among], 50),
+            angle_median=_quantile(angles, 50),
+            angle_p90=_quantile(angles, 90),
+            length_median=_quantile(lengths, 50),
+            length_p90=_quantile(lengths, 90),
+            mirrored=float(np.asarray(self.mirrored)[detected_among].mean()) if detected_among.any() else float("nan"),
+        )
+
+    def rows(self) -> list[BreakdownRow]:
+        """All positives, then one row per visible-fraction group and per arm-length group."""
+        visible, detected_visible = np.asarray(self.visible), np.asarray(self.detected_visible)
+        arm_px, detected_arm_px = np.asarray(self.arm_px), np.asarray(self.detected_arm_px)
+        result = [self._row("all", np.ones(len(visible), bool), np.ones(len(detected_visible), bool))]
+        for groups, of_all, of_detected in (
+            (VISIBLE_GROUPS, visible, detected_visible),
+            (ARM_GROUPS, arm_px, detected_arm_px),
+        ):
+            for low, high, name in groups:
+                result.append(
+                    self._row(
+                        name,
+                        (of_all >= low) & (of_all < high),
+                        (of_detected >= low) & (of_detected < high),
+                    )
+                )
+        return result
+
+
+def format_breakdown(name: str, rows: list[BreakdownRow]) -> str:
+    """A Markdown table of :meth:`PointBreakdown.rows`."""
+    lines = [
+        f"| {name} | positives | detected | 7-point px median / p90 | apex px median "
+        "| arm angle ° median / p90 | arm length × median / p90 | mirrored fits better |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        lines.append(
+            f"| {r.group} | {r.positives} | {r.detected:.1%} | {r.point_median:.1f} / {r.point_p90:.1f} "
+            f"| {r.apex_median:.1f} | {r.angle_median:.1f} / {r.angle_p90:.1f} "
+            f"| {r.length_median:.2f} / {r.length_p90:.2f} | {r.mirrored:.0%} |"
+        )
+    return "\n".join(lines)
 
 
 @dataclass

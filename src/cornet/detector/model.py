@@ -1,8 +1,17 @@
 """Faster R-CNN for generic corners, with a control-point branch beside the box head.
 
-The branch is a two-layer perceptron on each RoI's pooled features predicting the 7 control
-points (7 × 2), in coordinates normalised to the RoI box: ``((x - x0) / w - 0.5,
-(y - y0) / h - 0.5)``. It is trained on positive RoIs (those matched to a corner) with a
+The branch predicts the 7 control points (7 × 2) of each RoI in coordinates normalised to
+its box: ``((x - x0) / w - 0.5, (y - y0) / h - 0.5)``. Two branches (``point_head``):
+
+- ``"fc"``, the paper's: a two-layer perceptron on the RoI's 7 × 7 pooled features;
+- ``"heatmap"``, as Keypoint R-CNN: convolutions on 14 × 14 pooled features, upsampled to
+  28 × 28, one map per control point; the point is the map's soft-argmax (its softmax's
+  expected position), so it is sub-pixel and the same loss trains it ("integral regression").
+  Convolutions keep the spatial layout a perceptron must learn to undo. Its features are
+  pooled over the box grown 1.5 times about its centre, since a soft-argmax cannot reach
+  outside its map and a proposal box may cut off an arm's end.
+
+Either branch is trained on positive RoIs (those matched to a corner) with a
 smooth-L1 loss (β = 0.05) rather than a squared one: early in training many positives
 cover a corner loosely and their targets are far off; smooth-L1 keeps their gradients
 bounded, as Faster R-CNN's own box regression does. The loss takes the best of the three
@@ -52,6 +61,13 @@ class DetectorConfig:
     # and every positive RoI also trains the control-point branch.
     roi_batch_per_image: int = 256
     roi_positive_fraction: float = 0.5
+    point_head: str = "fc"  # or "heatmap"
+    # Positive RoIs per image that train the control-point branch (drawn at random): many
+    # cover the same corner, and the heatmap branch costs ~35 M multiply-adds per RoI.
+    point_rois_per_image: int = 256
+
+
+POINT_HEADS = ("fc", "heatmap")
 
 
 def encode_points(points: torch.Tensor, boxes: torch.Tensor) -> torch.Tensor:
@@ -84,8 +100,17 @@ def control_point_loss(codes: torch.Tensor, wanted: torch.Tensor) -> torch.Tenso
     return per_order.sum(dim=(2, 3)).min(dim=1).values.mean()
 
 
+def grow_boxes(boxes: torch.Tensor, factor: float) -> torch.Tensor:
+    """Boxes (N, 4) [x0, y0, x1, y1] scaled by ``factor`` about their centres."""
+    centre = (boxes[:, :2] + boxes[:, 2:]) / 2
+    half = (boxes[:, 2:] - boxes[:, :2]) * (factor / 2)
+    return torch.cat([centre - half, centre + half], dim=1)
+
+
 class ControlPointHead(nn.Module):
     """Two fully connected layers: pooled RoI features (N, C, 7, 7) → codes (N, 7, 2)."""
+
+    pool_scale = 1.0  # features pooled over the box itself
 
     def __init__(self, in_features: int, hidden: int) -> None:
         super().__init__()
@@ -99,13 +124,63 @@ class ControlPointHead(nn.Module):
         return self.fc2(hidden).view(-1, NUM_POINTS, 2)
 
 
+class HeatmapPointHead(nn.Module):
+    """Pooled RoI features (N, C, S, S) → codes (N, 7, 2) by the soft-argmax of 7 heatmaps
+    (N, 7, 2S, 2S)."""
+
+    pool_scale = 1.5  # features pooled over the box grown this much; codes of the grown box
+
+    def __init__(self, in_channels: int, channels: int = 64) -> None:
+        super().__init__()
+        self.convs = nn.Sequential(
+            nn.Conv2d(in_channels, channels, 3, padding=1),
+            nn.ReLU(inplace=True),
+            nn.Conv2d(channels, channels, 3, padding=1),
+            nn.ReLU(inplace=True),
+            nn.ConvTranspose2d(channels, channels, 4, stride=2, padding=1),
+            nn.ReLU(inplace=True),
+        )
+        self.logits = nn.Conv2d(channels, NUM_POINTS, 1)
+        nn.init.normal_(self.logits.weight, std=0.001)
+        nn.init.zeros_(self.logits.bias)
+
+    def heatmaps(self, features: torch.Tensor) -> torch.Tensor:
+        """Logits (N, 7, H, W)."""
+        return self.logits(self.convs(features))
+
+    def forward(self, features: torch.Tensor) -> torch.Tensor:
+        logits = self.heatmaps(features)
+        n, k, height, width = logits.shape
+        weights = logits.flatten(2).softmax(dim=2).view(n, k, height, width)
+        # Cell centres in the pooled box's coordinates, -0.5 .. 0.5 across it.
+        xs = (torch.arange(width, device=logits.device, dtype=logits.dtype) + 0.5) / width - 0.5
+        ys = (torch.arange(height, device=logits.device, dtype=logits.dtype) + 0.5) / height - 0.5
+        x = (weights.sum(dim=2) * xs).sum(dim=2)
+        y = (weights.sum(dim=3) * ys).sum(dim=2)
+        return torch.stack([x, y], dim=2)
+
+
 class CornerRoIHeads(RoIHeads):
     """torchvision's RoI heads plus the control-point branch."""
 
-    def __init__(self, *args, point_roi_pool: nn.Module, point_head: ControlPointHead, **kwargs) -> None:
+    def __init__(
+        self,
+        *args,
+        point_roi_pool: nn.Module,
+        point_head: nn.Module,
+        point_rois_per_image: int,
+        **kwargs,
+    ) -> None:
         super().__init__(*args, **kwargs)
         self.point_roi_pool = point_roi_pool
         self.point_head = point_head
+        self.point_rois_per_image = point_rois_per_image
+
+    def _point_codes(self, features, boxes: list[torch.Tensor], image_shapes) -> torch.Tensor:
+        """Codes (N, 7, 2) relative to ``boxes`` (concatenated over images)."""
+        scale = self.point_head.pool_scale
+        pooled_boxes = [grow_boxes(b, scale) for b in boxes] if scale != 1.0 else boxes
+        return self.point_head(self.point_roi_pool(features, pooled_boxes, image_shapes)) * scale
 
     def forward(self, features, proposals, image_shapes, targets=None):
         if self.training:
@@ -120,9 +195,12 @@ class CornerRoIHeads(RoIHeads):
             positive_boxes, positive_points = [], []
             for boxes, matched, label, target in zip(proposals, matched_idxs, labels, targets, strict=True):
                 positive = torch.where(label > 0)[0]
+                if len(positive) > self.point_rois_per_image:
+                    keep = torch.randperm(len(positive), device=positive.device)[: self.point_rois_per_image]
+                    positive = positive[keep]
                 positive_boxes.append(boxes[positive])
                 positive_points.append(target["control_points"][matched[positive]])
-            codes = self.point_head(self.point_roi_pool(features, positive_boxes, image_shapes))
+            codes = self._point_codes(features, positive_boxes, image_shapes)
             wanted = encode_points(torch.cat(positive_points), torch.cat(positive_boxes))
             loss_points = control_point_loss(codes, wanted) if len(wanted) else codes.sum() * 0.0
             losses = {
@@ -133,20 +211,13 @@ class CornerRoIHeads(RoIHeads):
             return [], losses
 
         boxes, scores, labels = self.postprocess_detections(class_logits, box_regression, proposals, image_shapes)
-        codes = self.point_head(self.point_roi_pool(features, boxes, image_shapes))
-        points = decode_points(codes, torch.cat(boxes)) if len(codes) else codes
-        result, start = [], 0
-        for image_boxes, image_scores, image_labels in zip(boxes, scores, labels, strict=True):
-            count = len(image_boxes)
-            result.append(
-                {
-                    "boxes": image_boxes,
-                    "scores": image_scores,
-                    "labels": image_labels,
-                    "control_points": points[start : start + count],
-                }
-            )
-            start += count
+        codes = self._point_codes(features, boxes, image_shapes)
+        # Shapes, not len(): an ONNX trace keeps shapes symbolic and would freeze a len().
+        points = decode_points(codes, torch.cat(boxes)).split([b.shape[0] for b in boxes])
+        result = [
+            {"boxes": image_boxes, "scores": image_scores, "labels": image_labels, "control_points": image_points}
+            for image_boxes, image_scores, image_labels, image_points in zip(boxes, scores, labels, points, strict=True)
+        ]
         return result, {}
 
 
@@ -184,6 +255,12 @@ def build_model(config: DetectorConfig = DetectorConfig(), pretrained_backbone: 
 
         box_head = TwoMLPHead(config.fpn_channels * 49, config.head_hidden)
         model.roi_heads.box_predictor = FastRCNNPredictor(config.head_hidden, 2)
+    if config.point_head == "fc":
+        pool, point_head = 7, ControlPointHead(config.fpn_channels * 49, config.point_hidden)
+    elif config.point_head == "heatmap":
+        pool, point_head = 14, HeatmapPointHead(config.fpn_channels)
+    else:
+        raise ValueError(f"point_head must be one of {POINT_HEADS}, got {config.point_head!r}")
     heads = model.roi_heads
     model.roi_heads = CornerRoIHeads(
         heads.box_roi_pool,
@@ -197,8 +274,9 @@ def build_model(config: DetectorConfig = DetectorConfig(), pretrained_backbone: 
         score_thresh=config.score_threshold,
         nms_thresh=config.nms_threshold,
         detections_per_img=config.detections_per_image,
-        point_roi_pool=MultiScaleRoIAlign(["0", "1", "2"], output_size=7, sampling_ratio=2),
-        point_head=ControlPointHead(config.fpn_channels * 49, config.point_hidden),
+        point_roi_pool=MultiScaleRoIAlign(["0", "1", "2"], output_size=pool, sampling_ratio=2),
+        point_head=point_head,
+        point_rois_per_image=config.point_rois_per_image,
     )
     model.transform = _NoResizeTransform(
         min_size=1, max_size=100000, image_mean=[0.485, 0.456, 0.406], image_std=[0.229, 0.224, 0.225]

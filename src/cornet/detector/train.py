@@ -29,7 +29,7 @@ from torch.utils.data import DataLoader
 
 from cornet.data.corner_dataset import CornerSample, CornerTrainingSet, collate, read_corner_samples
 from cornet.detector.checkpoint import CheckpointError, detector_config, read_checkpoint, save_checkpoint
-from cornet.detector.metrics import DetectionTally
+from cornet.detector.metrics import BreakdownRow, DetectionTally, PointBreakdown
 from cornet.detector.model import DetectorConfig, build_model, image_to_tensor
 from cornet.errors import CornetError
 from cornet.io import read_image, read_json, write_image, write_json
@@ -57,6 +57,9 @@ class TrainSettings:
     threads: int = 2
     backbone: str = "efficientnet_lite0"
     pretrained: bool = True
+    point_head: str = "fc"
+    point_rois_per_image: int = 256
+    init: str = ""  # a checkpoint whose weights start the run where they fit (fine-tuning)
 
 
 def _learning_rate_factor(step: int, settings: TrainSettings) -> float:
@@ -66,28 +69,46 @@ def _learning_rate_factor(step: int, settings: TrainSettings) -> float:
     return 0.05 + 0.95 * 0.5 * (1 + math.cos(math.pi * progress))
 
 
+@dataclass(frozen=True)
+class Evaluation:
+    """Figures of a detector on one validation set: ``figures`` (AP50, recall, point errors, and
+    the breakdown's overall apex, arm angle and detected share; the validation log's columns)
+    and the breakdown's rows by visible fraction."""
+
+    figures: dict[str, float]
+    breakdown: list[BreakdownRow]
+
+
 @torch.no_grad()
 def evaluate(
     model: torch.nn.Module, samples: list[CornerSample], device: str, max_images: int | None = None
-) -> dict[str, float]:
+) -> Evaluation:
     """Detection figures of ``model`` on whole images of ``samples``."""
     was_training = model.training
     model.eval()
     tally = DetectionTally()
+    breakdown = PointBreakdown()
     chosen = samples[:max_images] if max_images else samples
     for start in range(0, len(chosen), 2):
         batch = chosen[start : start + 2]
         outputs = model([image_to_tensor(read_image(s.rgb_path)).to(device) for s in batch])
         for sample, out in zip(batch, outputs, strict=True):
-            tally.add(
-                out["boxes"].cpu().numpy(),
-                out["scores"].cpu().numpy(),
-                out["control_points"].cpu().numpy(),
-                sample.boxes,
-                sample.points,
-            )
+            boxes, scores = out["boxes"].cpu().numpy(), out["scores"].cpu().numpy()
+            points = out["control_points"].cpu().numpy()
+            tally.add(boxes, scores, points, sample.boxes, sample.points)
+            breakdown.add(scores, points, sample.points, sample.visible)
     model.train(was_training)
-    return tally.summary()
+    rows = breakdown.rows()
+    overall = rows[0]
+    figures = {
+        **tally.summary(),
+        "detected": overall.detected,
+        "apex_error_median": overall.apex_median,
+        "arm_angle_median": overall.angle_median,
+        "arm_angle_p90": overall.angle_p90,
+        "arm_length_median": overall.length_median,
+    }
+    return Evaluation(figures, rows)
 
 
 def _append_csv(path: Path, row: dict) -> None:
@@ -201,6 +222,22 @@ class _StopFlag:
             signal.signal(sig, handler)
 
 
+def _initialise_from(model: torch.nn.Module, path: str, spacing: float) -> None:
+    """Copy the weights of checkpoint ``path`` into ``model`` where name and shape agree."""
+    payload = read_checkpoint(path)
+    if float(payload["spacing"]) != spacing:
+        raise CheckpointError(f"{path}: trained with spacing {payload['spacing']}, the data has {spacing}")
+    own = model.state_dict()
+    fitting = {
+        k: v.float() if v.is_floating_point() else v
+        for k, v in payload["model"].items()
+        if k in own and own[k].shape == v.shape
+    }
+    model.load_state_dict(fitting, strict=False)
+    fresh = sorted({k.rsplit(".", 2)[0] for k in own if k not in fitting})
+    print(f"initialised {len(fitting)} of {len(own)} tensors from {path}; new: {', '.join(fresh) or 'none'}")
+
+
 def train(settings: TrainSettings, resume: bool = False, progress: bool = True) -> dict:
     """Train (or continue training) a corner detector; returns the last validation figures."""
     run = Path(settings.out)
@@ -218,7 +255,11 @@ def train(settings: TrainSettings, resume: bool = False, progress: bool = True) 
     if resume and not last.exists():
         raise CornetError(f"{run}: nothing to resume (no last.pt)")
 
-    config = DetectorConfig(backbone=settings.backbone)
+    config = DetectorConfig(
+        backbone=settings.backbone,
+        point_head=settings.point_head,
+        point_rois_per_image=settings.point_rois_per_image,
+    )
     torch.manual_seed(settings.seed)
     step, state = 0, None
     if resume:
@@ -236,6 +277,8 @@ def train(settings: TrainSettings, resume: bool = False, progress: bool = True) 
     model = build_model(config, pretrained_backbone=settings.pretrained and state is None).to(settings.device)
     parameters = [p for p in model.parameters() if p.requires_grad]
     optimizer = torch.optim.AdamW(parameters, lr=settings.lr, weight_decay=settings.weight_decay)
+    if state is None and settings.init:
+        _initialise_from(model, settings.init, spacing)
     if state is not None:
         model.load_state_dict(state["model"])
         optimizer.load_state_dict(state["optimizer"])
@@ -258,7 +301,7 @@ def train(settings: TrainSettings, resume: bool = False, progress: bool = True) 
     def validate() -> dict:
         figures = {}
         for name, val_samples in val_sets.items():
-            result = evaluate(model, val_samples, settings.device, settings.val_images)
+            result = evaluate(model, val_samples, settings.device, settings.val_images).figures
             _append_csv(
                 run / "val_log.csv",
                 {"step": step, "set": name, **{k: round(v, 4) for k, v in result.items()}},

@@ -107,7 +107,9 @@ def estimates_of(entries: list[dict]) -> list[Estimate]:
 _STATE: dict = {}
 
 
-def _init_worker(root: str, split: str, checkpoint: str | None, obj_ids: tuple[int, ...], device: str) -> None:
+def _init_worker(
+    root: str, split: str, checkpoint: str | None, obj_ids: tuple[int, ...], device: str, runtime: str
+) -> None:
     import warnings
 
     import torch
@@ -119,7 +121,7 @@ def _init_worker(root: str, split: str, checkpoint: str | None, obj_ids: tuple[i
     torch.set_num_threads(1)  # one core per worker
     dataset = BopDataset(root, split)
     _STATE["dataset"] = dataset
-    _STATE["detector"] = Detector(checkpoint, device)
+    _STATE["detector"] = Detector(checkpoint, device, runtime=runtime)
     _STATE["targets"] = {i: Target.from_model(i, dataset.model(i)) for i in obj_ids}
 
 
@@ -160,6 +162,7 @@ def run_evaluation(
     workers: int = 2,
     device: str = "cpu",
     progress: bool = True,
+    runtime: str = "torch",
 ) -> list[dict]:
     """Process every task not yet in OUT/estimates.jsonl; returns all entries of the tasks."""
     out.mkdir(parents=True, exist_ok=True)
@@ -167,7 +170,12 @@ def run_evaluation(
     done = read_progress(log)
     pending = [t for t in tasks if (t.scene_id, t.im_id) not in done]
     obj_ids = tuple(sorted({o for t in tasks for o in t.obj_ids}))
-    init = (str(dataset.root), dataset.split, checkpoint, obj_ids, device)
+    if runtime == "onnx" and pending and not str(checkpoint or "").endswith(".onnx"):
+        from cornet.detector.infer import DEFAULT_CHECKPOINT
+        from cornet.detector.onnx_graph import cached_export
+
+        checkpoint = str(cached_export(checkpoint or DEFAULT_CHECKPOINT))  # once, not in every worker
+    init = (str(dataset.root), dataset.split, checkpoint, obj_ids, device, runtime)
     bar = None
     if progress:
         from tqdm import tqdm

@@ -1,0 +1,68 @@
+"""The detector's figures: the breakdown of control-point errors by arm and visibility."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from cornet.corners import PERMUTATIONS
+from cornet.detector.metrics import PointBreakdown, arm_errors, format_breakdown
+
+
+def _corner(apex=(100.0, 100.0), size=20.0) -> np.ndarray:
+    """Seven image points (7, 2): apex, three arms out and three in."""
+    directions = np.array([[0.0, -1.0], [0.87, 0.5], [-0.87, 0.5]])
+    arms = size * np.concatenate([directions, -0.5 * directions])
+    return np.concatenate([[apex], np.asarray(apex) + arms])
+
+
+def _rotated(points: np.ndarray, degrees: float, scale: float = 1.0) -> np.ndarray:
+    angle = np.radians(degrees)
+    rotation = np.array([[np.cos(angle), -np.sin(angle)], [np.sin(angle), np.cos(angle)]])
+    return points[0] + scale * (points - points[0]) @ rotation.T
+
+
+def test_arm_angles_and_length_factors_of_a_turned_and_grown_corner():
+    truth = _corner()
+    angles, lengths = arm_errors(_rotated(truth, -30.0, scale=2.0), truth)
+    assert angles == pytest.approx(np.full(6, 30.0))
+    assert lengths == pytest.approx(np.full(6, 2.0))
+    _, shrunk = arm_errors(_rotated(truth, 0.0, scale=0.5), truth)
+    assert shrunk == pytest.approx(np.full(6, 2.0))  # a factor, whichever way
+
+
+def test_breakdown_takes_the_best_ordering_and_matches_by_apex_within_8_px():
+    truths = np.stack([_corner((100, 100)), _corner((300, 100)), _corner((500, 100))])
+    visible = np.array([1.0, 0.6, 0.9])
+    relabelled = truths[0][list(PERMUTATIONS[1])]  # the same corner, another cyclic order
+    turned = _rotated(truths[1], 10.0)
+    far = truths[2] + [12.0, 0.0]  # apex 12 px off: not this corner's detection
+    breakdown = PointBreakdown()
+    breakdown.add(np.array([0.9, 0.8, 0.95, 0.3]), np.stack([relabelled, turned, far, truths[2]]), truths, visible)
+    overall, partly, mostly, unoccluded, far, middle, near = breakdown.rows()
+    assert overall.positives == 3 and overall.detected == pytest.approx(2 / 3)  # low score ignored
+    assert overall.apex_median == pytest.approx(0.0)
+    assert np.median(np.concatenate(breakdown.angles)) == pytest.approx(5.0)  # median of 0s and 10s
+    assert unoccluded.positives == 1 and unoccluded.detected == 1.0 and unoccluded.angle_median == pytest.approx(0.0)
+    assert partly.positives == 1 and partly.angle_median == pytest.approx(10.0)
+    assert mostly.positives == 1 and mostly.detected == 0.0 and np.isnan(mostly.point_median)
+    assert far.positives == 3 and middle.positives == 0 and near.positives == 0  # arms of 10–20 px
+    assert far.detected == pytest.approx(2 / 3) and np.isnan(near.detected)
+    table = format_breakdown("val", breakdown.rows())
+    assert table.count("\n") == 8 and "| unoccluded | 1 | 100.0% |" in table
+
+
+def test_a_mirrored_prediction_is_counted_as_one():
+    truth = _corner()
+    mirrored = truth[[0, 1, 3, 2, 4, 6, 5]]  # axes 2 and 3 swapped: no cyclic order undoes it
+    breakdown = PointBreakdown()
+    breakdown.add(np.array([0.9, 0.9]), np.stack([mirrored, truth + 50.0]), np.stack([truth, truth + 50.0]), np.ones(2))
+    assert breakdown.mirrored == [True, False]
+    assert breakdown.rows()[0].mirrored == pytest.approx(0.5)
+
+
+def test_one_detection_serves_one_labelled_corner():
+    truths = np.stack([_corner((100, 100)), _corner((104, 100))])
+    breakdown = PointBreakdown()
+    breakdown.add(np.array([0.9]), truths[:1], truths, np.ones(2))
+    assert breakdown.rows()[0].detected == pytest.approx(0.5)
