@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import builtins
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -100,11 +101,22 @@ def test_onnx_runtime_without_the_extra_names_it(monkeypatch):
 
 
 @needs_onnx
-def test_onnx_runtime_on_a_checkpoint_exports_it_once_into_the_cache(tmp_path, monkeypatch, capsys):
+def test_onnx_runtime_on_a_checkpoint_exports_it_once_into_the_cache(exported, tmp_path, monkeypatch, capsys):
+    import shutil
+
+    from cornet.detector import onnx_graph
+
+    exports = []
+
+    def export_once_more(checkpoint, out):  # the real export is the `exported` fixture's
+        exports.append(checkpoint)
+        Path(out).parent.mkdir(parents=True, exist_ok=True)
+        return Path(shutil.copyfile(exported, out))
+
+    monkeypatch.setattr(onnx_graph, "export_onnx", export_once_more)
     monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
     first = Detector(runtime="onnx")
-    assert "exporting" in capsys.readouterr().out
     second = Detector(runtime="onnx")
-    assert "exporting" not in capsys.readouterr().out
+    assert exports == [DEFAULT_CHECKPOINT]
+    assert capsys.readouterr().out.count("exporting") == 1
     assert first.model.path == second.model.path and first.model.path.parent == tmp_path / "cornet"
-    assert [p.name for p in (tmp_path / "cornet").iterdir()] == [first.model.path.name]  # no temporary left

@@ -73,7 +73,7 @@ def _learning_rate_factor(step: int, settings: TrainSettings) -> float:
 class Evaluation:
     """Figures of a detector on one validation set: ``figures`` (AP50, recall, point errors, and
     the breakdown's overall apex, arm angle and detected share; the validation log's columns)
-    and the breakdown's rows by visible fraction."""
+    and the breakdown's rows (all, by visible fraction, by distance)."""
 
     figures: dict[str, float]
     breakdown: list[BreakdownRow]
