@@ -23,7 +23,7 @@ from cornet.detector.model import (
     encode_points,
     grow_boxes,
 )
-from cornet.detector.train import _initialise_from
+from cornet.detector.train import _initialise_from, evaluate
 from cornet.synth.dataset import SynthJob, synthesize
 from cornet.synth.scene import SceneSettings
 
@@ -241,3 +241,17 @@ def test_training_killed_with_sigkill_and_resumed_ends_with_the_same_weights(tin
     # The log of the killed run holds each step once.
     steps = [int(line.split(",")[0]) for line in (killed / "train_log.csv").read_text().splitlines()[1:]]
     assert steps == list(range(1, 9))
+
+
+def test_evaluation_gives_the_figures_and_the_breakdown_of_every_labelled_positive(tiny_dataset):
+    torch.manual_seed(4)
+    samples, _ = read_corner_samples(tiny_dataset)
+    result = evaluate(build_model(TINY), samples, "cpu")
+    positives = sum(len(s.boxes) for s in samples)
+    assert result.figures["corners"] == positives
+    assert {"ap50", "recall", "detected", "apex_error_median", "arm_angle_median"} <= set(result.figures)
+    groups = [row.group for row in result.breakdown]
+    assert groups[0] == "all" and len(groups) == 7
+    assert result.breakdown[0].positives == positives
+    assert sum(row.positives for row in result.breakdown[1:4]) == positives  # visible groups partition
+    assert sum(row.positives for row in result.breakdown[4:]) == positives  # so do the distance groups

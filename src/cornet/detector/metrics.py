@@ -27,25 +27,19 @@ from torchvision.ops import box_iou
 from cornet.corners import PERMUTATIONS
 
 
+def order_errors(predicted: np.ndarray, truth: np.ndarray, orders=PERMUTATIONS) -> np.ndarray:
+    """Mean distance (len(orders),) between ``truth`` (7, 2) and ``predicted`` (7, 2) relabelled
+    by each of ``orders``."""
+    return np.linalg.norm(predicted[np.stack(orders)] - truth, axis=2).mean(axis=1)
+
+
 def point_error(predicted: np.ndarray, truth: np.ndarray) -> float:
     """Mean distance between (7, 2) point sets, minimised over the Σ relabellings."""
-    return float(min(np.linalg.norm(predicted[list(p)] - truth, axis=1).mean() for p in PERMUTATIONS))
+    return float(order_errors(predicted, truth).min())
 
 
 MIRRORED = tuple(np.array([0, 1, 3, 2, 4, 6, 5])[p] for p in PERMUTATIONS)
 """The three non-cyclic orders: axes 2 and 3 swapped, then I, Σ1, Σ2."""
-
-
-def _order_error(predicted: np.ndarray, truth: np.ndarray, orders) -> float:
-    candidates = predicted[np.stack(orders)]  # (3, 7, 2)
-    return float(np.linalg.norm(candidates - truth, axis=2).mean(axis=1).min())
-
-
-def best_relabelling(predicted: np.ndarray, truth: np.ndarray) -> np.ndarray:
-    """``predicted`` (7, 2) relabelled by the Σ ordering nearest to ``truth`` (7, 2)."""
-    candidates = predicted[np.stack(PERMUTATIONS)]  # (3, 7, 2)
-    errors = np.linalg.norm(candidates - truth, axis=2).mean(axis=1)
-    return candidates[int(np.argmin(errors))]
 
 
 def arm_errors(predicted: np.ndarray, truth: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -113,14 +107,14 @@ class PointBreakdown:
                 if distance[g, d] > self.max_apex_distance:
                     continue
                 found[g] = True
-                predicted = best_relabelling(chosen[d], gt_points[g])
+                errors = order_errors(chosen[d], gt_points[g])
+                predicted = chosen[d][PERMUTATIONS[int(np.argmin(errors))]]
                 angles, lengths = arm_errors(predicted, gt_points[g])
-                self.point_errors.append(float(np.linalg.norm(predicted - gt_points[g], axis=1).mean()))
+                self.point_errors.append(float(errors.min()))
                 self.apex_errors.append(float(np.linalg.norm(predicted[0] - gt_points[g, 0])))
                 self.angles.append(angles)
                 self.lengths.append(lengths)
-                cyclic = _order_error(chosen[d], gt_points[g], PERMUTATIONS)
-                self.mirrored.append(_order_error(chosen[d], gt_points[g], MIRRORED) < cyclic)
+                self.mirrored.append(bool(order_errors(chosen[d], gt_points[g], MIRRORED).min() < errors.min()))
                 self.detected_visible.append(float(gt_visible[g]))
                 self.detected_arm_px.append(float(arm_px[g]))
         self.visible.extend(float(v) for v in gt_visible)
