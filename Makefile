@@ -13,7 +13,7 @@ $(STAMP): pyproject.toml
 	$(BIN)/python -m pip install --quiet --upgrade pip
 	# torch and torchvision first, from this machine's wheels (see README)
 	$(BIN)/python -m pip install --quiet torch==2.14.1 torchvision==0.29.1
-	$(BIN)/python -m pip install --quiet -e '.[test,step,onnx]'
+	$(BIN)/python -m pip install --quiet -e '.[test,step,onnx,ray]'
 	touch $(STAMP)
 
 demo: $(STAMP)

@@ -1,12 +1,14 @@
 """How the pose search copes with imprecise corners: simulated detections with known noise.
 
     python bench/pose_noise.py [--scenes 10] [--workers 2] [--levels 1,1;2,4;3,8;4,14;6,20]
+                               [--mirrored 0.25] [--set label_orders="'any'"]
 
 For each of the T-LESS objects 7, 8, 20, 26, 29 (never seen in training), ``--scenes``
 rendered scenes of the object alone on a textured plane, 0.6–0.8 m away. In each, for each
 noise level (apex σ, other points σ, in pixels): half of the camera-facing corners, their
 control points projected at the true pose with that Gaussian noise, each in a random
-cyclic ordering, and as many outliers again (``cornet.pose.simulate``). Found = the
+cyclic ordering (``--mirrored``: that share in a mirrored one instead, as a detector unsure
+of a corner's handedness gives), and as many outliers again (``cornet.pose.simulate``). Found = the
 best-ranked pose is within 10% of the diameter (ADD up to the symmetries found from the
 geometry: stricter than T-LESS's ADI). Prints the share found per object and noise level,
 overall, and the mean seconds of the search per object.
@@ -40,7 +42,7 @@ class Trial:
 _STATE: dict = {}
 
 
-def _init(seed: int, overrides: dict) -> None:
+def _init(seed: int, overrides: dict, mirrored: float) -> None:
     from cornet.assets import TLESS_MODELS
     from cornet.mesh import MeshWarning
     from cornet.symmetry import find_symmetries
@@ -49,6 +51,7 @@ def _init(seed: int, overrides: dict) -> None:
 
     warnings.simplefilter("ignore", MeshWarning)
     _STATE["overrides"] = overrides
+    _STATE["mirrored"] = mirrored
     for obj_id in OBJECTS:
         settings = SceneSettings(
             objects=(obj_id,), instances=(1, 1), primitives=(0, 0), occlusion="none",
@@ -74,7 +77,9 @@ def _run(task: tuple[int, int, list[tuple[float, float]]]) -> list[Trial]:
         rng = np.random.default_rng([obj_id, scene_index, level_index])
         facing = facing_corners(corners, truth)
         chosen = rng.permutation(facing)[: max(1, len(facing) // 2)]
-        true = noisy_detections(corners, chosen, truth, camera, SPACING, rng, apex_sigma, arm_sigma)
+        true = noisy_detections(
+            corners, chosen, truth, camera, SPACING, rng, apex_sigma, arm_sigma, _STATE["mirrored"]
+        )
         detected = rng.permutation(np.concatenate([true, outlier_detections(camera, len(true), rng)]))
         start = time.perf_counter()
         settings = PoseSettings(spacing=SPACING, **_STATE["overrides"])
@@ -89,14 +94,20 @@ def _run(task: tuple[int, int, list[tuple[float, float]]]) -> list[Trial]:
 
 
 def run_trials(
-    scenes: int, levels: list[tuple[float, float]], workers: int, seed: int = 0, overrides: dict | None = None
+    scenes: int,
+    levels: list[tuple[float, float]],
+    workers: int,
+    seed: int = 0,
+    overrides: dict | None = None,
+    mirrored: float = 0.0,
 ) -> list[Trial]:
     tasks = [(obj_id, s, levels) for obj_id in OBJECTS for s in range(scenes)]
     overrides = overrides or {}
     if workers <= 1:
-        _init(seed, overrides)
+        _init(seed, overrides, mirrored)
         return [t for task in tasks for t in _run(task)]
-    with multiprocessing.get_context("spawn").Pool(workers, initializer=_init, initargs=(seed, overrides)) as pool:
+    context = multiprocessing.get_context("spawn")
+    with context.Pool(workers, initializer=_init, initargs=(seed, overrides, mirrored)) as pool:
         return [t for chunk in pool.imap(_run, tasks) for t in chunk]
 
 
@@ -127,6 +138,9 @@ def main() -> None:
     parser.add_argument("--workers", type=int, default=2, help="processes (default: %(default)s)")
     parser.add_argument("--seed", type=int, default=0, help="scene seed (default: %(default)s)")
     parser.add_argument(
+        "--mirrored", type=float, default=0.0, help="share of detections in a mirrored order (default: %(default)s)"
+    )
+    parser.add_argument(
         "--set", action="append", default=[], metavar="NAME=VALUE",
         help="a PoseSettings field to change, e.g. --set inlier_tolerance=0.35 (default: the search's defaults)",
     )  # fmt: skip
@@ -137,7 +151,7 @@ def main() -> None:
         name, _, value = item.partition("=")
         overrides[name] = ast.literal_eval(value)
     start = time.perf_counter()
-    trials = run_trials(args.scenes, levels, args.workers, args.seed, overrides)
+    trials = run_trials(args.scenes, levels, args.workers, args.seed, overrides, args.mirrored)
     print(table(trials, levels))
     print(f"{len(trials)} searches in {time.perf_counter() - start:.0f} s")
 

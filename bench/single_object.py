@@ -1,6 +1,7 @@
 """The whole pipeline on clean scenes of one unseen object: how often is it found?
 
     python bench/single_object.py [--scenes 12] [--checkpoint PT] [--score-threshold 0.3]
+                                  [--label-orders cyclic|any]
 
 For each of the T-LESS objects 7, 8, 20, 26, 29 (never seen in training), renders
 ``--scenes`` scenes with that object alone on a textured plane (no clutter, no occlusion,
@@ -15,15 +16,17 @@ from __future__ import annotations
 
 import argparse
 import warnings
+from dataclasses import replace
 
 import numpy as np
 
 from cornet.assets import TLESS_MODELS
-from cornet.corners import PERMUTATIONS
+from cornet.corners import LABEL_ORDERS, PERMUTATIONS
 from cornet.detector.infer import Detector
 from cornet.eval.metrics import add_symmetric
 from cornet.mesh import MeshWarning
 from cornet.pipeline import Target, run_image
+from cornet.pose import PoseSettings
 from cornet.symmetry import find_symmetries
 from cornet.synth.dataset import SceneMaker, SynthJob
 from cornet.synth.protocol import single_object_settings
@@ -51,9 +54,14 @@ def main() -> None:
     parser.add_argument("--scenes", type=int, default=12, help="scenes per object")
     parser.add_argument("--checkpoint", help="detector checkpoint (default: the shipped one)")
     parser.add_argument("--score-threshold", type=float, default=0.3)
+    parser.add_argument(
+        "--label-orders", choices=sorted(LABEL_ORDERS), help="relabellings the search tries (default: the detector's)"
+    )
     args = parser.parse_args()
     warnings.simplefilter("ignore", MeshWarning)
     detector = Detector(args.checkpoint, score_threshold=args.score_threshold)
+    settings = replace(PoseSettings.for_detector(detector), label_orders=args.label_orders or detector.label_orders)
+    print(f"pose search tries the {settings.label_orders} orders")
     print(f"{'object':>6} {'found':>6} {'ceiling':>7} {'corner recall':>13} {'point error px':>14}")
     totals = np.zeros(4)
     all_errors: list[float] = []
@@ -67,7 +75,7 @@ def main() -> None:
             scene = maker.make(0, 0)
             model, truth, labels = maker.models[obj_id], scene.spec.objects[0], scene.labels[0]
             target = Target(obj_id, model, maker.corners[obj_id])
-            result = run_image(scene.rgb, scene.spec.camera, [target], detector)
+            result = run_image(scene.rgb, scene.spec.camera, [target], detector, settings=settings)
             if symmetries is None:  # the same model in every scene of this object
                 points, symmetries = model.sample_points(1000, seed=0), find_symmetries(model).discrete
             pose_errors = [

@@ -34,13 +34,15 @@ def test_demo_runs_end_to_end_on_a_small_image(tmp_path, capsys):
 
 
 def test_shipped_detector_and_pose_search_find_unseen_objects_alone_in_clean_scenes():
-    # The scenes of bench/single_object.py: twelve per object. The shipped detector's control
-    # points are rough (median error 14 px there), so the pipeline finds an unseen object in
-    # few of them: 7 of the 60 when this test was written, 11 with the apex-led search, 4 with
-    # the corners of the real-CAD extractor, on which the shipped detector was not trained.
+    # The scenes of bench/single_object.py of T-LESS 20 and 26, twelve each (7, 8 and 29 are
+    # found in none of theirs today, and 7 and 8, with 83 and 144 corners, took most of the
+    # seven minutes this test took over all five). The shipped detector's control points are
+    # rough (median error 14 px there), so the pipeline finds an unseen object in few scenes:
+    # 7 of the 60 when this test was written, 11 with the apex-led search, 4 with the corners
+    # of the real-CAD extractor (on which the shipped detector was not trained), all 4 here.
     detector = Detector()
     found = []
-    for obj_id in (7, 8, 20, 26, 29):
+    for obj_id in (20, 26):
         symmetries = None
         for seed in range(12):
             with warnings.catch_warnings():

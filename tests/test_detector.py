@@ -13,12 +13,14 @@ import pytest
 import torch
 
 from cornet.assets import TLESS_MODELS
+from cornet.corners import LABEL_ORDERS, MIRRORED, PERMUTATIONS
 from cornet.data.corner_dataset import CornerTrainingSet, collate, crop_corners, read_corner_samples
 from cornet.detector.checkpoint import CheckpointError, load_model, read_checkpoint, save_checkpoint
 from cornet.detector.model import (
     DetectorConfig,
     HeatmapPointHead,
     build_model,
+    control_point_loss,
     decode_points,
     encode_points,
     grow_boxes,
@@ -88,6 +90,14 @@ def test_losses_are_finite_and_fall_when_overfitting_one_image(tiny_dataset, poi
     assert mean(history[-3:], "loss_points") < 0.7 * mean(history[:3], "loss_points")
 
 
+def test_the_point_loss_forgives_mirrored_orders_only_when_told_to():
+    truth = torch.rand(4, 7, 2) - 0.5
+    mirrored = truth[:, list(MIRRORED[2])]
+    assert float(control_point_loss(mirrored, truth, LABEL_ORDERS["any"])) == pytest.approx(0.0)
+    assert float(control_point_loss(mirrored, truth, LABEL_ORDERS["cyclic"])) > 0.05
+    assert float(control_point_loss(truth[:, list(PERMUTATIONS[1])], truth)) == pytest.approx(0.0)
+
+
 def test_heatmap_head_puts_each_point_at_the_peak_of_its_map_within_the_grown_box():
     head = HeatmapPointHead(in_channels=8)
     logits = torch.full((1, 7, 28, 28), -50.0)
@@ -132,6 +142,18 @@ def test_checkpoint_round_trip_gives_identical_outputs(tmp_path):
         a, b = model([image])[0], loaded([image])[0]
     for key in ("boxes", "scores", "control_points"):
         assert torch.equal(a[key], b[key])
+
+
+def test_a_detector_trained_on_any_order_makes_the_pose_search_try_all_six(tmp_path):
+    from cornet.detector.infer import DEFAULT_CHECKPOINT, Detector
+    from cornet.pose import PoseSettings
+
+    config = dataclasses.replace(TINY, label_orders="any")
+    save_checkpoint(tmp_path / "any.pt", build_model(config), config, spacing=20.0, input_size=(384, 384))
+    assert PoseSettings.for_detector(Detector(tmp_path / "any.pt")).orders == LABEL_ORDERS["any"]
+    assert len(LABEL_ORDERS["any"]) == 6
+    # The shipped checkpoint predates the field: cyclic, as it was trained.
+    assert PoseSettings.for_detector(Detector(DEFAULT_CHECKPOINT)).label_orders == "cyclic"
 
 
 def test_foreign_and_corrupt_checkpoints_fail_clearly(tmp_path):
@@ -241,6 +263,75 @@ def test_training_killed_with_sigkill_and_resumed_ends_with_the_same_weights(tin
     # The log of the killed run holds each step once.
     steps = [int(line.split(",")[0]) for line in (killed / "train_log.csv").read_text().splitlines()[1:]]
     assert steps == list(range(1, 9))
+
+
+_DDP_SCRIPT = """
+import sys
+from pathlib import Path
+
+import torch
+
+import cornet.detector.distributed as distributed
+from cornet.detector.train import TrainSettings, train
+
+data, out, batch = sys.argv[1], Path(sys.argv[2]), int(sys.argv[3])
+held = {}
+wrap = distributed.wrap
+
+
+def keep(model, ranks, device):  # each rank's own weights, for the test to compare
+    held.update(model=model, rank=ranks.rank, start={k: v.clone() for k, v in model.state_dict().items()})
+    return wrap(model, ranks, device)
+
+
+distributed.wrap = keep
+settings = TrainSettings(
+    data=data, out=str(out), steps=3, batch_size=batch, crop=(160, 160), checkpoint_every=100,
+    val_every=10_000, workers=0, threads=1, pretrained=False, seed=5, warmup_steps=1,
+)
+train(settings, progress=False)
+torch.save({"start": held["start"], "end": held["model"].state_dict()}, out / f"rank{held['rank']}.pt")
+"""
+
+
+def test_two_processes_under_torchrun_train_as_one_on_their_combined_batch(tiny_dataset, tmp_path):
+    script = tmp_path / "train_ranks.py"
+    script.write_text(_DDP_SCRIPT)
+    ranks, single = tmp_path / "ranks", tmp_path / "single"
+    torchrun = [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2", "--master_port", "29517"]
+    launched = [
+        subprocess.Popen([*torchrun, str(script), str(tiny_dataset), str(ranks), "1"]),
+        subprocess.Popen([sys.executable, str(script), str(tiny_dataset), str(single), "2"]),
+    ]
+    assert [p.wait(timeout=600) for p in launched] == [0, 0]
+
+    def weights(path):
+        return torch.load(path, weights_only=True)
+
+    rank0, rank1, alone = weights(ranks / "rank0.pt"), weights(ranks / "rank1.pt"), weights(single / "rank0.pt")
+    for name, tensor in rank0["end"].items():
+        assert torch.equal(tensor, rank1["end"][name]), name  # DDP keeps the ranks identical
+    names = [k for k, v in alone["start"].items() if v.is_floating_point()]
+    assert all(torch.equal(rank0["start"][k], alone["start"][k]) for k in names)
+
+    def update(run):
+        return torch.cat([(run["end"][k] - run["start"][k]).double().ravel() for k in names])
+
+    # Not equal: each process samples its own RoIs, and a rank whose image has no positive
+    # RoI halves the mean point loss. Measured: cosine 0.91, against 0.70 for a single
+    # process on rank 0's image alone.
+    together, combined = update(rank0), update(alone)
+    assert float(together @ combined / (together.norm() * combined.norm())) > 0.85
+    # Only rank 0 wrote the run folder, and its log counts each step once.
+    assert sorted(p.name for p in ranks.glob("*.pt")) == ["detector.pt", "last.pt", "rank0.pt", "rank1.pt"]
+    assert [line.split(",")[0] for line in (ranks / "train_log.csv").read_text().splitlines()[1:]] == ["1", "2", "3"]
+    assert read_checkpoint(ranks / "last.pt")["world_size"] == 2
+
+    # A run of two processes resumed by one would see other images at each step: refused.
+    result = subprocess.run(
+        [sys.executable, "-c", _TRAIN_SCRIPT, str(tiny_dataset), str(ranks), "--resume"], capture_output=True, text=True
+    )
+    assert result.returncode != 0 and "resume with torchrun --nproc_per_node 2" in result.stderr
 
 
 def test_evaluation_gives_the_figures_and_the_breakdown_of_every_labelled_positive(tiny_dataset):

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from cornet.corners import PERMUTATIONS
+from cornet.corners import ALL_ORDERS, MIRRORED, PERMUTATIONS
 from cornet.detector.metrics import PointBreakdown, arm_errors, format_breakdown
 
 
@@ -59,6 +59,17 @@ def test_a_mirrored_prediction_is_counted_as_one():
     breakdown.add(np.array([0.9, 0.9]), np.stack([mirrored, truth + 50.0]), np.stack([truth, truth + 50.0]), np.ones(2))
     assert breakdown.mirrored == [True, False]
     assert breakdown.rows()[0].mirrored == pytest.approx(0.5)
+
+
+def test_a_detector_trained_on_any_order_is_measured_under_all_six():
+    truth = _corner()
+    mirrored = truth[list(MIRRORED[1])]
+    cyclic, anyhow = PointBreakdown(), PointBreakdown(orders=ALL_ORDERS)
+    for breakdown in (cyclic, anyhow):
+        breakdown.add(np.array([0.9]), mirrored[None], truth[None], np.ones(1))
+    assert cyclic.point_errors[0] > 5.0
+    assert anyhow.point_errors[0] == pytest.approx(0.0)
+    assert anyhow.rows()[0].angle_median == pytest.approx(0.0)
 
 
 def test_one_detection_serves_one_labelled_corner():

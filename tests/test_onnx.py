@@ -46,7 +46,7 @@ def exported(tmp_path_factory):
 def test_onnx_graph_gives_the_torch_detections_at_any_image_size(scene_images, exported):
     by_torch = Detector(score_threshold=0.05)
     by_onnx = Detector(exported, score_threshold=0.05, runtime="onnx")
-    assert by_onnx.spacing == by_torch.spacing
+    assert (by_onnx.spacing, by_onnx.label_orders) == (by_torch.spacing, by_torch.label_orders)
     for path, (height, width) in zip(scene_images, [(540, 720), (420, 600)], strict=True):
         image = np.ascontiguousarray(read_image(path)[:height, :width])
         a, b = by_torch.detect(image), by_onnx.detect(image)
@@ -66,7 +66,8 @@ def test_detect_command_runs_the_onnx_graph(scene_images, exported, tmp_path):
     out = tmp_path / "detections.json"
     command = ["detect", str(scene_images[0]), "--runtime", "onnx", "--checkpoint", str(exported), "--out", str(out)]
     assert main(command) == 0
-    assert len(read_json(out)["detections"]) > 10
+    written = read_json(out)
+    assert len(written["detections"]) > 10 and written["label_orders"] == "cyclic"
 
 
 @needs_onnx

@@ -46,11 +46,13 @@ def _scene(model, pose: Pose, rng, textured: bool = True):
     return get_renderer().render([RenderObject(model, pose)], CAMERA, plane=plane)
 
 
-def _visible_detections(model, corners, pose: Pose, rng, noise: float, count: int, arm_noise=None) -> np.ndarray:
+def _visible_detections(
+    model, corners, pose: Pose, rng, noise: float, count: int, arm_noise=None, mirrored: float = 0.0
+) -> np.ndarray:
     """Projected control points of corners facing the camera, noisy, in a random ordering each."""
     chosen = rng.permutation(facing_corners(corners, pose))[:count]
     arm_noise = noise if arm_noise is None else arm_noise
-    return noisy_detections(corners, chosen, pose, CAMERA, SPACING, rng, noise, arm_noise)
+    return noisy_detections(corners, chosen, pose, CAMERA, SPACING, rng, noise, arm_noise, mirrored)
 
 
 def _outliers(rng, count: int) -> np.ndarray:
@@ -92,6 +94,27 @@ def test_finds_the_pose_from_imprecise_detections_whose_arms_are_worse_than_thei
         detected = rng.permutation(np.concatenate([true, _outliers(rng, len(true))]))
         results = estimate_poses(model, corners, detected, image, CAMERA, PoseSettings(spacing=SPACING))
         assert results and _add(model, results[0].pose, pose) < 0.1 * model.diameter
+
+
+def test_detections_in_mirrored_orders_are_explained_when_the_search_tries_all_six(tless_models):
+    # A detector unsure of a corner's handedness labels it in a mirrored order: the cyclic
+    # relabellings cannot make a rotation of a CAD corner fit it, the mirrored ones can.
+    model = tless_models[8]
+    corners = extract_corners(model)
+    rng = np.random.default_rng(21)
+    pose = _random_pose(rng)
+    image = _scene(model, pose, rng).rgb
+    true = _visible_detections(model, corners, pose, rng, noise=0.5, count=12, mirrored=1.0)
+    detected = rng.permutation(np.concatenate([true, _outliers(rng, len(true))]))
+    found = {}
+    for orders in ("cyclic", "any"):
+        settings = PoseSettings(spacing=SPACING, label_orders=orders)
+        results = estimate_poses(model, corners, detected, image, CAMERA, settings)
+        found[orders] = results[0] if results else None
+    assert found["any"] is not None and _add(model, found["any"].pose, pose) < 0.02 * model.diameter
+    assert found["any"].inliers >= len(true) - 1
+    # Measured: the cyclic search's best pose explains 7 of the 12 and lies 20% of the diameter off.
+    assert found["cyclic"] is None or _add(model, found["cyclic"].pose, pose) > 0.05 * model.diameter
 
 
 def test_a_single_visible_corner_still_gives_a_pose_near_the_truth(tless_models):

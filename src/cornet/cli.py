@@ -7,6 +7,7 @@ Each subcommand parses its options here and imports its heavy modules only when 
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import time
 from pathlib import Path
@@ -241,7 +242,7 @@ def _add_synth(sub) -> None:
     p.add_argument("--split", default="train_synth", help="split folder name (default: %(default)s)")
     p.add_argument("--images-per-scene", type=int, default=25, help="images per scene folder (default: %(default)s)")
     p.add_argument("--seed", type=int, default=0, help="random seed (default: %(default)s)")
-    p.add_argument("--workers", type=int, default=2, help="processes (default: %(default)s)")
+    _add_workers(p)
     p.add_argument(
         "--models", help="folder of obj_XXXXXX.ply or obj_XX.ply models (default: the bundled T-LESS models)"
     )
@@ -251,6 +252,18 @@ def _add_synth(sub) -> None:
         help="only write a contact sheet of 6 images with their labels to PNG, nothing else",
     )
     p.set_defaults(run=_run_synth)
+
+
+def _add_workers(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--workers", type=int, help="processes, or Ray actors with --ray (default: 2; with --ray, the cluster's CPUs)"
+    )
+    p.add_argument(
+        "--ray",
+        metavar="ADDRESS",
+        help="spread the work over a Ray cluster: auto (the one this machine is in), local (start one here), "
+        "or HOST:PORT; needs cornet[ray] and the paths visible on every node",
+    )
 
 
 def _synth_job(args):
@@ -289,7 +302,7 @@ def _run_synth(args) -> int:
     if not args.out:
         raise CornetError("synth needs --out DIR (or --preview PNG)")
     start = time.perf_counter()
-    written = synthesize(args.out, job, models, workers=args.workers)
+    written = synthesize(args.out, job, models, workers=args.workers, ray=args.ray)
     elapsed = time.perf_counter() - start
     rate = f", {written / elapsed:.1f} images/s" if written else ""
     print(f"{args.out}: {job.images} images ({written} made now in {elapsed:.0f} s{rate})")
@@ -351,6 +364,13 @@ def _add_train(sub) -> None:
         default=256,
         help="positive RoIs per image that train the control points (default: %(default)s)",
     )
+    p.add_argument(
+        "--label-orders",
+        default="cyclic",
+        choices=["cyclic", "any"],
+        help="relabellings the control-point loss forgives: the three cyclic ones, or all six "
+        "(mirrored too; the pose search then tries all six) (default: %(default)s)",
+    )
     p.add_argument("--init", help="start from this checkpoint's weights where they fit (fine-tuning)")
     p.add_argument("--eval-only", action="store_true", help="evaluate --checkpoint on the --val sets and stop")
     p.add_argument("--checkpoint", help="checkpoint for --eval-only (default: the shipped detector)")
@@ -369,7 +389,8 @@ def _run_train(args) -> int:
             raise CornetError("--eval-only needs at least one --val dataset")
         checkpoint = args.checkpoint or DEFAULT_CHECKPOINT
         model, payload = load_model(checkpoint, args.device)
-        print(f"{checkpoint}: step {payload.get('step', '?')}, spacing {payload['spacing']} mm")
+        orders = payload["config"].get("label_orders", "cyclic")
+        print(f"{checkpoint}: step {payload.get('step', '?')}, spacing {payload['spacing']} mm, label orders {orders}")
         tables = []
         print("| set | corners | AP50 | recall | median point error (px) | p90 point error (px) |")
         print("|---|---|---|---|---|---|")
@@ -414,6 +435,7 @@ def _run_train(args) -> int:
         pretrained=args.backbone == "efficientnet_lite0",
         point_head=args.point_head,
         point_rois_per_image=args.point_rois,
+        label_orders=args.label_orders,
         init=args.init or "",
     )
     if args.device.startswith("cuda"):
@@ -422,7 +444,8 @@ def _run_train(args) -> int:
         if not torch.cuda.is_available():
             raise CornetError("--device cuda: no CUDA device is available here")
     train(settings, resume=args.resume)
-    print(f"{args.out}: checkpoints last.pt (resume) and detector.pt (ship); curves.png")
+    if os.environ.get("RANK", "0") == "0":  # under torchrun, rank 0 wrote the run folder
+        print(f"{args.out}: checkpoints last.pt (resume) and detector.pt (ship); curves.png")
     return 0
 
 
@@ -486,7 +509,8 @@ def _run_detect(args) -> int:
     start = time.perf_counter()
     detections = detector.detect(image)
     elapsed = time.perf_counter() - start
-    write_json(args.out, {"image": args.image, "spacing": detector.spacing, **detections.to_json()})
+    header = {"image": args.image, "spacing": detector.spacing, "label_orders": detector.label_orders}
+    write_json(args.out, {**header, **detections.to_json()})
     print(f"{args.image}: {len(detections)} corners in {elapsed:.2f} s -> {args.out}")
     if args.overlay:
         from cornet.draw import draw_detections
@@ -528,6 +552,7 @@ def _add_estimate(sub) -> None:
 def _run_estimate(args) -> int:
     from dataclasses import replace
 
+    from cornet.corners import LABEL_ORDERS
     from cornet.data.bop import read_camera_file
     from cornet.detector.infer import Detections, Detector
     from cornet.io import read_image, read_json, write_json
@@ -540,15 +565,18 @@ def _run_estimate(args) -> int:
     target = Target.from_model(1, model)
     if len(target.corners) == 0:
         raise CornetError(f"{args.model}: the model has no corners; CorNet needs objects with 3D corners")
-    detector, detections, spacing = None, None, DEFAULT_SPACING_MM
+    detector, detections = None, None
     if args.detections:
         data = read_json(args.detections, "detections file")
         detections = Detections.from_json(data, args.detections)
-        spacing = float(data.get("spacing", DEFAULT_SPACING_MM))
+        orders = data.get("label_orders", "cyclic")
+        if orders not in LABEL_ORDERS:
+            raise CornetError(f"{args.detections}: label_orders must be one of {tuple(LABEL_ORDERS)}, got {orders!r}")
+        settings = PoseSettings(spacing=float(data.get("spacing", DEFAULT_SPACING_MM)), label_orders=orders)
     else:
         detector = Detector(args.checkpoint, args.device, runtime=args.runtime)
-        spacing = detector.spacing
-    settings = replace(PoseSettings(spacing=spacing), max_results=args.max_poses)
+        settings = PoseSettings.for_detector(detector)
+    settings = replace(settings, max_results=args.max_poses)
     result = run_image(image, camera, [target], detector, detections, settings)
     poses = result.poses[1]
     write_json(
@@ -641,7 +669,7 @@ def _add_eval(sub) -> None:
     p.add_argument("--out", default="results", help="output folder (default: %(default)s)")
     p.add_argument("--checkpoint", help="detector checkpoint (default: the shipped one)")
     p.add_argument("--max-images", type=int, help="at most this many images per target, evenly spaced")
-    p.add_argument("--workers", type=int, default=2, help="processes (default: %(default)s)")
+    _add_workers(p)
     p.add_argument("--overlays", type=int, default=3, help="overlay images per target (default: %(default)s)")
     p.add_argument("--min-visib", type=float, default=0.1, help="skip instances less visible (default: %(default)s)")
     p.add_argument("--device", default="cpu", help="cpu or cuda (default: %(default)s)")
@@ -682,7 +710,7 @@ def _run_eval(args) -> int:
         targets = parse_targets(args.targets) if args.targets else list(PAPER_TARGETS)
         tasks = image_tasks(dataset, targets, args.max_images)
         entries = run_evaluation(
-            dataset, tasks, out, args.checkpoint, args.workers, args.device, runtime=args.runtime
+            dataset, tasks, out, args.checkpoint, args.workers, args.device, runtime=args.runtime, ray=args.ray
         )
         estimates = estimates_of(entries)
         csv_path = write_results(out / f"cornet_{dataset.root.name}-{args.split}.csv", estimates)

@@ -39,6 +39,13 @@ SIGMA1 = np.array([0, 2, 3, 1, 5, 6, 4])
 SIGMA2 = SIGMA1[SIGMA1]
 PERMUTATIONS = (IDENTITY, SIGMA1, SIGMA2)
 """Index arrays p such that ``points[..., p, :]`` relabels the corner by I, Σ1, Σ2."""
+MIRRORED = tuple(np.array([0, 1, 3, 2, 4, 6, 5])[p] for p in PERMUTATIONS)
+"""The three non-cyclic orders: axes 2 and 3 swapped, then I, Σ1, Σ2. A corner's image does
+not always tell its handedness (a convex corner and a concave one can look alike), so a
+detector may label the right points in a mirrored order."""
+ALL_ORDERS = PERMUTATIONS + MIRRORED
+LABEL_ORDERS = {"cyclic": PERMUTATIONS, "any": ALL_ORDERS}
+"""The relabellings a detector's loss forgives, by name; the pose search must then try them all."""
 
 NUM_CONTROL_POINTS = 7
 CORNERS_FORMAT = "cornet-corners/1"

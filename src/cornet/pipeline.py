@@ -64,7 +64,7 @@ def run_image(
         detections = detector.detect(image)
     detection_seconds = time.perf_counter() - start
     if settings is None:
-        settings = PoseSettings(spacing=detector.spacing if detector else PoseSettings().spacing)
+        settings = PoseSettings.for_detector(detector) if detector else PoseSettings()
     chosen = Detections(
         detections.boxes[:max_detections],
         detections.scores[:max_detections],

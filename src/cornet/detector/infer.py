@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from cornet.detector.checkpoint import load_model
+from cornet.detector.checkpoint import detector_config, load_model
 from cornet.detector.model import DetectorConfig, image_to_tensor
 from cornet.errors import CornetError
 
@@ -103,11 +103,13 @@ class Detector:
                 raise CornetError("the ONNX graph holds the NMS threshold of its export; use the torch runtime")
             self.model = OnnxDetectorModel(path if path.suffix == ".onnx" else cached_export(path))
             self.spacing = self.model.spacing
+            self.label_orders = self.model.label_orders
         else:
             if path.suffix == ".onnx":
                 raise CornetError(f"{path}: an ONNX graph; run it with --runtime onnx")
             self.model, payload = load_model(path, device, nms_threshold)
             self.spacing = float(payload["spacing"])
+            self.label_orders = detector_config(payload).label_orders
         self.device = device
         self.runtime = runtime
         self.checkpoint = path

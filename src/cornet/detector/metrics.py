@@ -3,7 +3,9 @@ and a breakdown of where the control points go wrong.
 
 The control-point error of a detection is the mean distance (pixels) of its 7 points to the
 matched ground truth, taking the best of the three cyclic relabellings {I, Σ1, Σ2}: the pose
-search tries all three, so an ordering the network chose differently costs nothing there.
+search tries all three, so an ordering the network chose differently costs nothing there. A
+detector trained with ``label_orders="any"`` is measured under all six (``orders``), as its
+pose search tries them all.
 
 The breakdown (:class:`PointBreakdown`) starts from the labelled positives instead of the
 boxes: a positive is *detected* when a detection scored ≥ 0.5 has its apex within 8 px (one
@@ -24,7 +26,7 @@ import numpy as np
 from scipy.optimize import linear_sum_assignment
 from torchvision.ops import box_iou
 
-from cornet.corners import PERMUTATIONS
+from cornet.corners import MIRRORED, PERMUTATIONS
 
 
 def order_errors(predicted: np.ndarray, truth: np.ndarray, orders=PERMUTATIONS) -> np.ndarray:
@@ -33,13 +35,9 @@ def order_errors(predicted: np.ndarray, truth: np.ndarray, orders=PERMUTATIONS) 
     return np.linalg.norm(predicted[np.stack(orders)] - truth, axis=2).mean(axis=1)
 
 
-def point_error(predicted: np.ndarray, truth: np.ndarray) -> float:
-    """Mean distance between (7, 2) point sets, minimised over the Σ relabellings."""
-    return float(order_errors(predicted, truth).min())
-
-
-MIRRORED = tuple(np.array([0, 1, 3, 2, 4, 6, 5])[p] for p in PERMUTATIONS)
-"""The three non-cyclic orders: axes 2 and 3 swapped, then I, Σ1, Σ2."""
+def point_error(predicted: np.ndarray, truth: np.ndarray, orders=PERMUTATIONS) -> float:
+    """Mean distance between (7, 2) point sets, minimised over the relabellings ``orders``."""
+    return float(order_errors(predicted, truth, orders).min())
 
 
 def arm_errors(predicted: np.ndarray, truth: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -84,6 +82,7 @@ class PointBreakdown:
 
     max_apex_distance: float = 8.0
     min_score: float = 0.5
+    orders: tuple[np.ndarray, ...] = PERMUTATIONS  # the relabellings forgiven
     visible: list[float] = field(default_factory=list)
     arm_px: list[float] = field(default_factory=list)  # mean true projected arm, per positive
     detected: list[bool] = field(default_factory=list)
@@ -107,8 +106,8 @@ class PointBreakdown:
                 if distance[g, d] > self.max_apex_distance:
                     continue
                 found[g] = True
-                errors = order_errors(chosen[d], gt_points[g])
-                predicted = chosen[d][PERMUTATIONS[int(np.argmin(errors))]]
+                errors = order_errors(chosen[d], gt_points[g], self.orders)
+                predicted = chosen[d][self.orders[int(np.argmin(errors))]]
                 angles, lengths = arm_errors(predicted, gt_points[g])
                 self.point_errors.append(float(errors.min()))
                 self.apex_errors.append(float(np.linalg.norm(predicted[0] - gt_points[g, 0])))
@@ -181,6 +180,7 @@ class DetectionTally:
 
     iou_threshold: float = 0.5
     recall_score: float = 0.5
+    orders: tuple[np.ndarray, ...] = PERMUTATIONS  # the relabellings forgiven
     scores: list[float] = field(default_factory=list)
     hits: list[bool] = field(default_factory=list)
     errors: list[float] = field(default_factory=list)
@@ -215,7 +215,7 @@ class DetectionTally:
             if hit:
                 j = candidates[np.argmax(iou[rank, candidates])]
                 taken[j] = True
-                self.errors.append(point_error(points[k], gt_points[j]))
+                self.errors.append(point_error(points[k], gt_points[j], self.orders))
                 if scores[k] >= self.recall_score:
                     self.recalled += 1
 

@@ -15,7 +15,9 @@ Either branch is trained on positive RoIs (those matched to a corner) with a
 smooth-L1 loss (β = 0.05) rather than a squared one: early in training many positives
 cover a corner loosely and their targets are far off; smooth-L1 keeps their gradients
 bounded, as Faster R-CNN's own box regression does. The loss takes the best of the three
-relabellings of the target (``control_point_loss``).
+cyclic relabellings of the target (``control_point_loss``), or of all six with
+``label_orders="any"``: a corner's image does not always tell its handedness, and a loss
+that insists on it pulls an unsure prediction towards the average of two orders.
 
 Images are not resized (the transform only normalises): corners have a physical size, so
 the scale seen in training must be the scale at test time.
@@ -35,7 +37,7 @@ from torchvision.models.detection.roi_heads import RoIHeads, fastrcnn_loss
 from torchvision.models.detection.transform import GeneralizedRCNNTransform
 from torchvision.ops import MultiScaleRoIAlign
 
-from cornet.corners import PERMUTATIONS
+from cornet.corners import LABEL_ORDERS, PERMUTATIONS
 from cornet.detector.backbone import build_backbone
 
 NUM_POINTS = 7
@@ -65,6 +67,7 @@ class DetectorConfig:
     # Positive RoIs per image that train the control-point branch (drawn at random): many
     # cover the same corner, and the heatmap branch costs ~35 M multiply-adds per RoI.
     point_rois_per_image: int = 256
+    label_orders: str = "cyclic"  # or "any": see cornet.corners.LABEL_ORDERS
 
 
 POINT_HEADS = ("fc", "heatmap")
@@ -84,16 +87,16 @@ def decode_points(codes: torch.Tensor, boxes: torch.Tensor) -> torch.Tensor:
     return (codes + 0.5) * size + origin
 
 
-def control_point_loss(codes: torch.Tensor, wanted: torch.Tensor) -> torch.Tensor:
+def control_point_loss(codes: torch.Tensor, wanted: torch.Tensor, orders=PERMUTATIONS) -> torch.Tensor:
     """Smooth-L1 between predicted and wanted codes (P, 7, 2), summed over the 14 numbers,
-    the least over the relabellings {I, Σ1, Σ2} of the target, averaged over RoIs.
+    the least over the relabellings ``orders`` of the target, averaged over RoIs.
 
     The canonical order of a label flips where two axes point equally near the image's up
     direction; a loss bound to it would pull predictions near such views towards the average
     of two orders, which is no corner. The pose search tries all three orders anyway.
     """
-    table = torch.as_tensor(np.stack(PERMUTATIONS), device=wanted.device)  # (3, 7)
-    relabelled = wanted[:, table]  # (P, 3, 7, 2)
+    table = torch.as_tensor(np.stack(orders), device=wanted.device)  # (O, 7)
+    relabelled = wanted[:, table]  # (P, O, 7, 2)
     per_order = F.smooth_l1_loss(
         codes[:, None].expand_as(relabelled), relabelled, beta=CONTROL_POINT_BETA, reduction="none"
     )
@@ -169,12 +172,14 @@ class CornerRoIHeads(RoIHeads):
         point_roi_pool: nn.Module,
         point_head: nn.Module,
         point_rois_per_image: int,
+        label_orders: tuple[np.ndarray, ...] = PERMUTATIONS,
         **kwargs,
     ) -> None:
         super().__init__(*args, **kwargs)
         self.point_roi_pool = point_roi_pool
         self.point_head = point_head
         self.point_rois_per_image = point_rois_per_image
+        self.label_orders = label_orders
 
     def _point_codes(self, features, boxes: list[torch.Tensor], image_shapes) -> torch.Tensor:
         """Codes (N, 7, 2) relative to ``boxes`` (concatenated over images)."""
@@ -202,7 +207,7 @@ class CornerRoIHeads(RoIHeads):
                 positive_points.append(target["control_points"][matched[positive]])
             codes = self._point_codes(features, positive_boxes, image_shapes)
             wanted = encode_points(torch.cat(positive_points), torch.cat(positive_boxes))
-            loss_points = control_point_loss(codes, wanted) if len(wanted) else codes.sum() * 0.0
+            loss_points = control_point_loss(codes, wanted, self.label_orders) if len(wanted) else codes.sum() * 0.0
             losses = {
                 "loss_classifier": loss_classifier,
                 "loss_box_reg": loss_box_reg,
@@ -261,6 +266,8 @@ def build_model(config: DetectorConfig = DetectorConfig(), pretrained_backbone: 
         pool, point_head = 14, HeatmapPointHead(config.fpn_channels)
     else:
         raise ValueError(f"point_head must be one of {POINT_HEADS}, got {config.point_head!r}")
+    if config.label_orders not in LABEL_ORDERS:
+        raise ValueError(f"label_orders must be one of {tuple(LABEL_ORDERS)}, got {config.label_orders!r}")
     heads = model.roi_heads
     model.roi_heads = CornerRoIHeads(
         heads.box_roi_pool,
@@ -277,6 +284,7 @@ def build_model(config: DetectorConfig = DetectorConfig(), pretrained_backbone: 
         point_roi_pool=MultiScaleRoIAlign(["0", "1", "2"], output_size=pool, sampling_ratio=2),
         point_head=point_head,
         point_rois_per_image=config.point_rois_per_image,
+        label_orders=LABEL_ORDERS[config.label_orders],
     )
     model.transform = _NoResizeTransform(
         min_size=1, max_size=100000, image_mean=[0.485, 0.456, 0.406], image_std=[0.229, 0.224, 0.225]

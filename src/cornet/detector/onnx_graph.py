@@ -21,7 +21,7 @@ import numpy as np
 import torch
 
 from cornet import __version__
-from cornet.detector.checkpoint import CheckpointError, load_model
+from cornet.detector.checkpoint import CheckpointError, detector_config, load_model
 from cornet.errors import CornetError
 
 ONNX_FORMAT = "cornet-detector-onnx/1"
@@ -69,6 +69,7 @@ def export_onnx(checkpoint: str | Path, out: str | Path, example_size: tuple[int
             "format": ONNX_FORMAT,
             "cornet_version": __version__,
             "spacing": str(float(payload["spacing"])),
+            "label_orders": detector_config(payload).label_orders,
             "checkpoint_step": str(payload.get("step", "")),
         }
         for key, value in metadata.items():
@@ -121,6 +122,7 @@ class OnnxDetectorModel:
             )
         self.path = path
         self.spacing = float(metadata["spacing"])
+        self.label_orders = metadata.get("label_orders", "cyclic")
 
     def __call__(self, images: list[torch.Tensor]) -> list[dict[str, torch.Tensor]]:
         results = []

@@ -10,7 +10,9 @@ A run folder holds::
     RUN/curves.png            the two logs as plots
 
 The data order is a function of (seed, epoch) and each sample's crop and augmentation of
-(seed, epoch, index), so a resumed run continues exactly where it stopped.
+(seed, epoch, index), so a resumed run continues exactly where it stopped. Under torchrun the
+same loop runs on every rank (``cornet.detector.distributed``): a step takes world × batch
+images, rank 0 writes the run folder.
 """
 
 from __future__ import annotations
@@ -28,6 +30,7 @@ import torch
 from torch.utils.data import DataLoader
 
 from cornet.data.corner_dataset import CornerSample, CornerTrainingSet, collate, read_corner_samples
+from cornet.detector import distributed
 from cornet.detector.checkpoint import CheckpointError, detector_config, read_checkpoint, save_checkpoint
 from cornet.detector.metrics import BreakdownRow, DetectionTally, PointBreakdown
 from cornet.detector.model import DetectorConfig, build_model, image_to_tensor
@@ -59,6 +62,7 @@ class TrainSettings:
     pretrained: bool = True
     point_head: str = "fc"
     point_rois_per_image: int = 256
+    label_orders: str = "cyclic"  # or "any": the loss forgives mirrored orders too
     init: str = ""  # a checkpoint whose weights start the run where they fit (fine-tuning)
 
 
@@ -83,11 +87,13 @@ class Evaluation:
 def evaluate(
     model: torch.nn.Module, samples: list[CornerSample], device: str, max_images: int | None = None
 ) -> Evaluation:
-    """Detection figures of ``model`` on whole images of ``samples``."""
+    """Detection figures of ``model`` on whole images of ``samples``, its control points
+    measured under the relabellings its loss forgave."""
     was_training = model.training
     model.eval()
-    tally = DetectionTally()
-    breakdown = PointBreakdown()
+    orders = model.roi_heads.label_orders
+    tally = DetectionTally(orders=orders)
+    breakdown = PointBreakdown(orders=orders)
     chosen = samples[:max_images] if max_images else samples
     for start in range(0, len(chosen), 2):
         batch = chosen[start : start + 2]
@@ -239,7 +245,16 @@ def _initialise_from(model: torch.nn.Module, path: str, spacing: float) -> None:
 
 
 def train(settings: TrainSettings, resume: bool = False, progress: bool = True) -> dict:
-    """Train (or continue training) a corner detector; returns the last validation figures."""
+    """Train (or continue training) a corner detector; returns the last validation figures
+    (on rank 0; an empty dict on the other ranks of a torchrun)."""
+    ranks, device = distributed.join(settings.device)
+    try:
+        return _train(settings, resume, progress, ranks, device)
+    finally:
+        distributed.leave(ranks)
+
+
+def _train(settings: TrainSettings, resume: bool, progress: bool, ranks: distributed.Ranks, device: str) -> dict:
     run = Path(settings.out)
     torch.set_num_threads(settings.threads)
     samples, spacing = read_corner_samples(settings.data)
@@ -259,22 +274,29 @@ def train(settings: TrainSettings, resume: bool = False, progress: bool = True) 
         backbone=settings.backbone,
         point_head=settings.point_head,
         point_rois_per_image=settings.point_rois_per_image,
+        label_orders=settings.label_orders,
     )
-    torch.manual_seed(settings.seed)
+    # Each rank its own RoI sampling draws; rank 0's seed is a single process's.
+    torch.manual_seed(settings.seed + ranks.rank)
     step, state = 0, None
     if resume:
         state = read_checkpoint(last)
         config = detector_config(state)
         if float(state["spacing"]) != spacing:
             raise CheckpointError(f"{last}: trained with spacing {state['spacing']}, the data has {spacing}")
+        if int(state.get("world_size", 1)) != ranks.world:
+            raise CornetError(
+                f"{last}: trained on {state.get('world_size', 1)} process(es), resumed on {ranks.world}; a step's "
+                f"images depend on it: resume with torchrun --nproc_per_node {state.get('world_size', 1)}"
+            )
         step = int(state["step"])
         previous = read_json(settings_path) if settings_path.exists() else {}
-        if previous.get("steps") != settings.steps:
+        if previous.get("steps") != settings.steps and ranks.is_main:
             print(
                 f"note: total steps changed from {previous.get('steps')} to {settings.steps}; "
                 "the schedule follows the new total"
             )
-    model = build_model(config, pretrained_backbone=settings.pretrained and state is None).to(settings.device)
+    model = build_model(config, pretrained_backbone=settings.pretrained and state is None).to(device)
     parameters = [p for p in model.parameters() if p.requires_grad]
     optimizer = torch.optim.AdamW(parameters, lr=settings.lr, weight_decay=settings.weight_decay)
     if state is None and settings.init:
@@ -282,26 +304,38 @@ def train(settings: TrainSettings, resume: bool = False, progress: bool = True) 
     if state is not None:
         model.load_state_dict(state["model"])
         optimizer.load_state_dict(state["optimizer"])
-        torch.set_rng_state(state["torch_rng"])
-    run.mkdir(parents=True, exist_ok=True)
-    write_json(settings_path, dataclasses.asdict(settings))
-    if resume:
-        _truncate_log(run / "train_log.csv", step)  # steps after last.pt are done again
+        torch.set_rng_state(state.get("torch_rng_ranks", [state["torch_rng"]])[ranks.rank])
+    stepper = distributed.wrap(model, ranks, device)
+    if ranks.is_main:
+        run.mkdir(parents=True, exist_ok=True)
+        write_json(settings_path, dataclasses.asdict(settings))
+        if resume:
+            _truncate_log(run / "train_log.csv", step)  # steps after last.pt are done again
 
     dataset = CornerTrainingSet(samples, crop=settings.crop, seed=settings.seed)
-    steps_per_epoch = len(dataset) // settings.batch_size
+    images_per_step = settings.batch_size * ranks.world
+    steps_per_epoch = len(dataset) // images_per_step
     if steps_per_epoch == 0:
-        raise CornetError(f"{settings.data}: {len(dataset)} images, fewer than one batch of {settings.batch_size}")
+        raise CornetError(f"{settings.data}: {len(dataset)} images, fewer than one step's {images_per_step}")
 
     def save() -> None:
-        extra = {"step": step, "optimizer": optimizer.state_dict(), "torch_rng": torch.get_rng_state()}
+        rng_states = distributed.gather_rng_states(ranks)  # on every rank: a collective call
+        if not ranks.is_main:
+            return
+        extra = {
+            "step": step,
+            "optimizer": optimizer.state_dict(),
+            "torch_rng": rng_states[0],
+            "torch_rng_ranks": rng_states,
+            "world_size": ranks.world,
+        }
         save_checkpoint(last, model, config, spacing, settings.crop, **extra)
         save_checkpoint(run / "detector.pt", model, config, spacing, settings.crop, half=True, step=step)
 
     def validate() -> dict:
         figures = {}
         for name, val_samples in val_sets.items():
-            result = evaluate(model, val_samples, settings.device, settings.val_images).figures
+            result = evaluate(model, val_samples, device, settings.val_images).figures
             _append_csv(
                 run / "val_log.csv",
                 {"step": step, "set": name, **{k: round(v, 4) for k, v in result.items()}},
@@ -315,19 +349,21 @@ def train(settings: TrainSettings, resume: bool = False, progress: bool = True) 
         return figures
 
     bar = None
-    if progress:
+    if progress and ranks.is_main:
         from tqdm import tqdm
 
         bar = tqdm(total=settings.steps, initial=step, unit="step", desc=f"train {run.name}", smoothing=0.02)
     model.train()
     figures: dict = {}
     started = time.perf_counter()
+    stop = False
     with _StopFlag() as flag:
-        while step < settings.steps and not flag.stop:
+        while step < settings.steps and not stop:
             epoch, offset = divmod(step, steps_per_epoch)
             dataset.epoch = epoch
             order = np.random.default_rng([settings.seed, epoch]).permutation(len(dataset))
-            order = order[offset * settings.batch_size : steps_per_epoch * settings.batch_size].tolist()
+            order = distributed.shard(order[offset * images_per_step : steps_per_epoch * images_per_step],
+                                      settings.batch_size, ranks)  # fmt: skip
             loader = DataLoader(
                 dataset,
                 batch_size=settings.batch_size,
@@ -343,11 +379,11 @@ def train(settings: TrainSettings, resume: bool = False, progress: bool = True) 
                 factor = _learning_rate_factor(step, settings)
                 for group in optimizer.param_groups:
                     group["lr"] = settings.lr * factor
-                images = [i.to(settings.device) for i in images]
-                targets = [{k: v.to(settings.device) for k, v in t.items()} for t in targets]
-                losses = model(images, targets)
+                images = [i.to(device) for i in images]
+                targets = [{k: v.to(device) for k, v in t.items()} for t in targets]
+                losses = stepper(images, targets)
                 loss = sum(losses.values())
-                if not torch.isfinite(loss):
+                if distributed.any_rank(not torch.isfinite(loss), ranks):  # every rank stops, none waits
                     raise CornetError(
                         f"step {step}: the loss is not finite ({ {k: float(v) for k, v in losses.items()} })"
                     )
@@ -356,26 +392,31 @@ def train(settings: TrainSettings, resume: bool = False, progress: bool = True) 
                 torch.nn.utils.clip_grad_norm_(parameters, 10.0)
                 optimizer.step()
                 step += 1
-                row = {
-                    "step": step,
-                    "epoch": epoch,
-                    "seconds": round(time.perf_counter() - started, 1),
-                    "lr": settings.lr * factor,
-                }
-                row.update({name: round(losses[name].item(), 5) for name in LOSS_NAMES})
-                row["loss"] = round(loss.item(), 5)
-                _append_csv(run / "train_log.csv", row)
+                values = distributed.mean_over_ranks(
+                    {**{name: losses[name].item() for name in LOSS_NAMES}, "loss": loss.item()}, ranks
+                )
+                stop = distributed.any_rank(flag.stop, ranks)
+                if ranks.is_main:
+                    row = {
+                        "step": step,
+                        "epoch": epoch,
+                        "seconds": round(time.perf_counter() - started, 1),
+                        "lr": settings.lr * factor,
+                        **{name: round(value, 5) for name, value in values.items()},
+                    }
+                    _append_csv(run / "train_log.csv", row)
                 if bar:
                     bar.update(1)
-                    bar.set_postfix(loss=f"{row['loss']:.3f}", points=f"{row['loss_points']:.3f}")
+                    bar.set_postfix(loss=f"{values['loss']:.3f}", points=f"{values['loss_points']:.3f}")
                 if step % settings.checkpoint_every == 0 or step == settings.steps:
                     save()
-                if val_sets and (step % settings.val_every == 0 or step == settings.steps):
+                if val_sets and ranks.is_main and (step % settings.val_every == 0 or step == settings.steps):
                     figures = validate()
-                if step >= settings.steps or flag.stop:
+                if step >= settings.steps or stop:
                     break
     save()
-    plot_curves(run)
+    if ranks.is_main:
+        plot_curves(run)
     if bar:
         bar.close()
     return figures

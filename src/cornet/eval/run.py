@@ -8,7 +8,6 @@ so a stopped run skips them when started again; a half-written last line is igno
 from __future__ import annotations
 
 import json
-import multiprocessing
 import os
 from collections import defaultdict
 from dataclasses import dataclass
@@ -20,6 +19,7 @@ from cornet.data.bop import BopDataset
 from cornet.eval.bop_results import Estimate
 from cornet.geometry import Pose, nearest_rotation
 from cornet.io import InputError
+from cornet.parallel import run_tasks
 
 PAPER_TARGETS = (
     (2, 7),
@@ -159,12 +159,14 @@ def run_evaluation(
     tasks: list[ImageTask],
     out: Path,
     checkpoint: str | None = None,
-    workers: int = 2,
+    workers: int | None = 2,
     device: str = "cpu",
     progress: bool = True,
     runtime: str = "torch",
+    ray: str | None = None,
 ) -> list[dict]:
-    """Process every task not yet in OUT/estimates.jsonl; returns all entries of the tasks."""
+    """Process every task not yet in OUT/estimates.jsonl, in ``workers`` processes or on the
+    Ray cluster ``ray`` (``cornet.parallel.run_tasks``); returns all entries of the tasks."""
     out.mkdir(parents=True, exist_ok=True)
     log = out / "estimates.jsonl"
     done = read_progress(log)
@@ -175,7 +177,9 @@ def run_evaluation(
         from cornet.detector.onnx_graph import cached_export
 
         checkpoint = str(cached_export(checkpoint or DEFAULT_CHECKPOINT))  # once, not in every worker
-    init = (str(dataset.root), dataset.split, checkpoint, obj_ids, device, runtime)
+    # Absolute paths: a Ray worker does not start in this directory.
+    checkpoint = str(Path(checkpoint).resolve()) if checkpoint else None
+    init = (str(Path(dataset.root).resolve()), dataset.split, checkpoint, obj_ids, device, runtime)
     bar = None
     if progress:
         from tqdm import tqdm
@@ -191,15 +195,9 @@ def run_evaluation(
             if bar:
                 bar.update(1)
 
-        if pending and workers <= 1:
-            _init_worker(*init)
-            for task in pending:
-                record(_run_task(task))
-        elif pending:
-            context = multiprocessing.get_context("spawn")
-            with context.Pool(workers, initializer=_init_worker, initargs=init) as pool:
-                for entry in pool.imap_unordered(_run_task, pending):
-                    record(entry)
+        if pending:
+            for entry in run_tasks(_run_task, pending, _init_worker, init, workers, ray):
+                record(entry)
     if bar:
         bar.close()
     return [done[(t.scene_id, t.im_id)] for t in tasks]

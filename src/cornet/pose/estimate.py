@@ -28,7 +28,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from cornet.corners import PERMUTATIONS, Corners
+from cornet.corners import LABEL_ORDERS, Corners
 from cornet.errors import CornetError
 from cornet.eval.metrics import mask_iou
 from cornet.geometry import Camera, Pose, rotation_angle
@@ -69,6 +69,22 @@ class PoseSettings:
     orientation_score: bool = True
     image_refine_top: int = 3  # best-ranked poses refined against the image's edges (0: none)
     image_refine: ImageRefineSettings = field(default_factory=ImageRefineSettings)
+    # The relabellings of a detection tried ("cyclic": I, Σ1, Σ2; "any": the mirrored ones
+    # too, for a detector that was trained to label corners in either handedness).
+    label_orders: str = "cyclic"
+
+    def __post_init__(self) -> None:
+        if self.label_orders not in LABEL_ORDERS:
+            raise CornetError(f"label_orders must be one of {tuple(LABEL_ORDERS)}, got {self.label_orders!r}")
+
+    @property
+    def orders(self) -> tuple[np.ndarray, ...]:
+        return LABEL_ORDERS[self.label_orders]
+
+    @staticmethod
+    def for_detector(detector) -> PoseSettings:
+        """The defaults, with the spacing and label orders of a ``cornet.detector.Detector``."""
+        return PoseSettings(spacing=detector.spacing, label_orders=detector.label_orders)
 
     def match_rules(self) -> list[MatchRule]:
         """The rules whose hypothesis pools are searched; the last one counts the final inliers."""
@@ -133,13 +149,14 @@ def _refine_hypothesis(
         tolerance = factor * rule.tolerance
         current = Hypotheses(R[None], t[None], single.corner, single.detection, single.sigma)
         (found,) = match_detections(
-            current, model_points, corners.outward, detected, camera, [rule.with_tolerance(tolerance)]
+            current, model_points, corners.outward, detected, camera, [rule.with_tolerance(tolerance)], settings.orders
         )
         members = np.flatnonzero(found.inliers(tolerance)[0])
         if len(members) == 0:
             break
         corner_ids, sigmas = found.corner[0, members], found.sigma[0, members]
-        R, t = refine(R, t, model_points, detected, members, corner_ids, sigmas, camera, rule.apex_weight)
+        R, t = refine(R, t, model_points, detected, members, corner_ids, sigmas, camera, rule.apex_weight,
+                      settings.orders)  # fmt: skip
     return R, t
 
 
@@ -196,14 +213,14 @@ def estimate_poses(
 
     start = time.perf_counter()
     model_points = corners.control_points(settings.spacing)
-    hypotheses = all_hypotheses(corners.apex, corners.axes, settings.spacing, detected, camera)
+    hypotheses = all_hypotheses(corners.apex, corners.axes, settings.spacing, detected, camera, settings.orders)
     times.pnp += time.perf_counter() - start
     times.counts["hypotheses"] = len(hypotheses)
 
     start = time.perf_counter()
     rules = settings.match_rules()
     pools = []
-    all_matches = match_detections(hypotheses, model_points, corners.outward, detected, camera, rules)
+    all_matches = match_detections(hypotheses, model_points, corners.outward, detected, camera, rules, settings.orders)
     for rule, matches in zip(rules, all_matches, strict=True):
         inliers = matches.inliers(rule.tolerance)
         counts = inliers.sum(axis=1)
@@ -240,7 +257,9 @@ def estimate_poses(
     refined = hypotheses.take(np.array(sources))
     refined = Hypotheses(np.array(rotations), np.array(translations), refined.corner, refined.detection, refined.sigma)
     final_rule = rules[-1]
-    (refined_matches,) = match_detections(refined, model_points, corners.outward, detected, camera, [final_rule])
+    (refined_matches,) = match_detections(
+        refined, model_points, corners.outward, detected, camera, [final_rule], settings.orders
+    )
     refined_inliers = refined_matches.inliers(final_rule.tolerance)
     refined_counts = refined_inliers.sum(axis=1)
     # Drop poses behind the camera or whose model centre projects outside the image.
@@ -285,7 +304,7 @@ def estimate_poses(
         for k in top:
             members = np.flatnonzero(refined_inliers[candidates[k]])
             sigmas = refined_matches.sigma[candidates[k], members]
-            seen = [detected[j][PERMUTATIONS[s]] for j, s in zip(members, sigmas, strict=True)]
+            seen = [detected[j][settings.orders[s]] for j, s in zip(members, sigmas, strict=True)]
             anchors.append((control[refined_matches.corner[candidates[k], members]], np.reshape(seen, (-1, 7, 2))))
         refined_poses, scores[top], replaced = refine_where_better(
             model, [poses[k] for k in top], scores[top], image, gradient, camera, settings.image_refine,

@@ -1,7 +1,9 @@
 """The RANSAC-like search of CorNet (Algorithm 1): every CAD corner × every detection ×
 {I, Σ1, Σ2} gives a pose by PnP on 7 correspondences; a pose's inliers are the detections
 that some CAD corner, under some relabelling, reprojects onto; poses with enough inliers
-are refined on all their inlier correspondences.
+are refined on all their inlier correspondences. The relabellings tried (``orders``) are the
+three cyclic ones, or all six (``cornet.corners.ALL_ORDERS``) for a detector that may label a
+corner in a mirrored order; ``sigma`` indexes them.
 
 Everything after the PnP calls is vectorised over hypotheses.
 """
@@ -16,7 +18,6 @@ import numpy as np
 from cornet.corners import PERMUTATIONS
 from cornet.geometry import Camera
 
-_TABLE = np.stack(PERMUTATIONS)  # (3, 7)
 _CHUNK = 1024  # hypotheses matched at once: bounds memory to about CHUNK × C × D numbers
 
 
@@ -26,7 +27,8 @@ class Hypotheses:
 
     Attributes:
         R: (H, 3, 3); t: (H, 3) mm, model to camera.
-        corner: (H,) CAD corner index; detection: (H,) detection index; sigma: (H,) 0, 1, 2.
+        corner: (H,) CAD corner index; detection: (H,) detection index; sigma: (H,) index of
+            the relabelling of the detection (0, 1, 2: I, Σ1, Σ2; 3–5: mirrored).
     """
 
     R: np.ndarray
@@ -65,9 +67,14 @@ def solve_pnp(
 
 
 def all_hypotheses(
-    apex: np.ndarray, axes: np.ndarray, spacing: float, detected: np.ndarray, camera: Camera
+    apex: np.ndarray,
+    axes: np.ndarray,
+    spacing: float,
+    detected: np.ndarray,
+    camera: Camera,
+    orders: tuple[np.ndarray, ...] = PERMUTATIONS,
 ) -> Hypotheses:
-    """The pose of every (CAD corner, detection, permutation).
+    """The pose of every (CAD corner, detection, relabelling in ``orders``).
 
     All corners share one shape in their own frames (control points 0 and ±s along three
     orthonormal axes), so PnP runs once per (detection, permutation) for the corner's pose
@@ -84,7 +91,7 @@ def all_hypotheses(
     rotations, translations, corners, detections, sigmas = [], [], [], [], []
     count = len(apex)
     for j in range(len(detected)):
-        for s, permutation in enumerate(PERMUTATIONS):
+        for s, permutation in enumerate(orders):
             solved = solve_pnp(canonical, detected[j][permutation], camera)
             if solved is None or solved[1][2] <= 0:
                 continue
@@ -126,8 +133,8 @@ class MatchRule:
     The error of a (corner, detection) pair is relative to the detection's size (the mean
     distance of M1..M6 to M0): with ``arm_factor`` None, the weighted mean distance of the 7
     points (the apex counting ``apex_weight`` times, the others once), minimised over
-    {I, Σ1, Σ2}; with an ``arm_factor`` f, max(apex distance, f × mean distance of the six
-    other points under the best of {I, Σ1, Σ2}): the apex must be close, the arms only
+    the relabellings; with an ``arm_factor`` f, max(apex distance, f × mean distance of the six
+    other points under the best relabelling): the apex must be close, the arms only
     roughly right (a detector's arms are several times less precise than its apexes). The
     pair is an inlier when its error is below ``tolerance``.
     """
@@ -153,6 +160,7 @@ def match_detections(
     detected: np.ndarray,
     camera: Camera,
     rules: list[MatchRule],
+    orders: tuple[np.ndarray, ...] = PERMUTATIONS,
 ) -> list[Matches]:
     """Reproject every CAD corner under every hypothesis and match it to the detections, by
     each rule (one projection shared by all). Pairs whose apexes are further apart than a
@@ -163,6 +171,7 @@ def match_detections(
         facing: (C, 3) outward directions of the corners (model frame), or None; a corner
             facing away from the camera under a pose cannot match.
         detected: (D, 7, 2).
+        orders: the relabellings of a detection tried.
 
     Returns:
         one :class:`Matches` per rule.
@@ -175,7 +184,10 @@ def match_detections(
     for start in range(0, H, _CHUNK):
         rows = slice(start, min(H, start + _CHUNK))
         chunk = [Matches(m.error[rows], m.corner[rows], m.sigma[rows]) for m in outputs]
-        _match_chunk(hypotheses.R[rows], hypotheses.t[rows], model_points, facing, detected, size, camera, rules, chunk)
+        _match_chunk(
+            hypotheses.R[rows], hypotheses.t[rows], model_points, facing, detected, size, camera, rules, chunk,
+            np.stack(orders),
+        )  # fmt: skip
     return outputs
 
 
@@ -186,7 +198,7 @@ def point_weights(apex_weight: float) -> np.ndarray:
     return weights / weights.sum()
 
 
-def _match_chunk(R, t, model_points, facing, detected, size, camera, rules, outputs) -> None:
+def _match_chunk(R, t, model_points, facing, detected, size, camera, rules, outputs, table) -> None:
     """:func:`match_detections` for a slice of hypotheses, written into views of its outputs."""
     K = camera.K
     # Apexes first (float32, squared distances): most (hypothesis, corner) pairs are far
@@ -212,17 +224,17 @@ def _match_chunk(R, t, model_points, facing, detected, size, camera, rules, outp
         axis=-1,
     )
     valid = np.all(points[..., 2] > 1.0, axis=1)
-    candidates = detected[d][:, _TABLE]  # (P, 3, 7, 2): each detection under each relabelling
-    point_distances = np.linalg.norm(candidates - projected[:, None], axis=3)  # (P, 3, 7)
-    apex_distance = point_distances[:, 0, 0]  # the apex is the same under all three
+    candidates = detected[d][:, table]  # (P, O, 7, 2): each detection under each relabelling
+    point_distances = np.linalg.norm(candidates - projected[:, None], axis=3)  # (P, O, 7)
+    apex_distance = point_distances[:, 0, 0]  # the apex is the same under all of them
     rows = np.arange(len(h))
     for rule, out in zip(rules, outputs, strict=True):
         if rule.arm_factor is None:
-            distances = point_distances @ point_weights(rule.apex_weight)  # (P, 3)
+            distances = point_distances @ point_weights(rule.apex_weight)  # (P, O)
             sigma = np.argmin(distances, axis=1)
             best = distances[rows, sigma]
         else:
-            arms = point_distances[..., 1:].mean(axis=2)  # (P, 3)
+            arms = point_distances[..., 1:].mean(axis=2)  # (P, O)
             sigma = np.argmin(arms, axis=1)
             best = np.maximum(apex_distance, rule.arm_factor * arms[rows, sigma])
         relative = np.where(valid & (apex_distance < rule.reach * size[d]), best / size[d], np.inf)
@@ -288,13 +300,15 @@ def refine(
     sigmas: np.ndarray,
     camera: Camera,
     apex_weight: float = 1.0,
+    orders: tuple[np.ndarray, ...] = PERMUTATIONS,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Levenberg-Marquardt on the 7 correspondences of every inlier, starting from (R, t);
-    each apex counts ``apex_weight`` times (rounded), the other points once."""
+    """Levenberg-Marquardt on the 7 correspondences of every inlier (detection relabelled by
+    ``orders[sigma]``), starting from (R, t); each apex counts ``apex_weight`` times
+    (rounded), the other points once."""
     rows = np.concatenate([np.zeros(max(1, round(apex_weight)) - 1, int), np.arange(7)])
     object_points = np.concatenate([model_points[c][rows] for c in corners])
     image_points = np.concatenate(
-        [detected[j][PERMUTATIONS[s]][rows] for j, s in zip(inlier_detections, sigmas, strict=True)]
+        [detected[j][orders[s]][rows] for j, s in zip(inlier_detections, sigmas, strict=True)]
     )
     rvec, tvec = cv2.solvePnPRefineLM(
         np.ascontiguousarray(object_points),

@@ -3,7 +3,9 @@ detector (``bench/pose_noise.py`` and the pose tests).
 
 A simulated detection is a CAD corner's 7 control points projected at the true pose, with
 Gaussian noise (σ for the apex, another σ for the six other points), in one of the three
-cyclic orderings chosen at random, as a detector that cannot tell them apart would give.
+cyclic orderings chosen at random, as a detector that cannot tell them apart would give;
+optionally a share of them in a mirrored ordering, as a detector unsure of a corner's
+handedness gives (24% of the shipped detector's).
 Outliers are detections where there is no corner: an apex anywhere in the image and arms
 in random directions.
 """
@@ -12,7 +14,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from cornet.corners import PERMUTATIONS, Corners
+from cornet.corners import MIRRORED, PERMUTATIONS, Corners
 from cornet.geometry import Camera, Pose, project
 
 
@@ -33,12 +35,17 @@ def noisy_detections(
     rng: np.random.Generator,
     apex_sigma: float,
     arm_sigma: float,
+    mirrored: float = 0.0,
 ) -> np.ndarray:
-    """(N, 7, 2) detections of the ``chosen`` corners: projected, noisy, randomly ordered."""
+    """(N, 7, 2) detections of the ``chosen`` corners: projected, noisy, randomly ordered
+    (a share ``mirrored`` of them in one of the mirrored orders)."""
     points = project(corners.control_points(spacing)[chosen], pose, camera)
     sigma = np.array([apex_sigma] + [arm_sigma] * 6)[None, :, None]
     points = points + rng.normal(0.0, 1.0, points.shape) * sigma
-    return np.stack([d[PERMUTATIONS[rng.integers(3)]] for d in points]) if len(points) else points
+    if not len(points):
+        return points
+    orders = [(MIRRORED if mirrored and rng.random() < mirrored else PERMUTATIONS)[rng.integers(3)] for _ in points]
+    return np.stack([d[order] for d, order in zip(points, orders, strict=True)])
 
 
 def outlier_detections(camera: Camera, count: int, rng: np.random.Generator, spread: float = 25.0) -> np.ndarray:

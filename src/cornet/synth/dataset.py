@@ -27,7 +27,6 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
-import multiprocessing
 import shutil
 from dataclasses import dataclass
 from pathlib import Path
@@ -47,6 +46,7 @@ from cornet.data.bop import (
 from cornet.errors import CornetError
 from cornet.io import InputError, read_json, write_bytes, write_json
 from cornet.mesh import CadModel, load_mesh
+from cornet.parallel import run_tasks
 from cornet.synth.labels import CornerLabels, label_corners
 from cornet.synth.scene import SceneSettings, SceneSpec, primitive_library, render_scene, sample_scene
 
@@ -283,8 +283,17 @@ def _work(task: tuple[Path, int]) -> tuple[int, int]:
     return scene_id, write_scene(_WORKER, out, scene_id)
 
 
-def synthesize(out: str | Path, job: SynthJob, models_dir: str | Path, workers: int = 2, progress: bool = True) -> int:
-    """Write (or complete) the dataset of ``job`` under ``out``; returns images written now."""
+def synthesize(
+    out: str | Path,
+    job: SynthJob,
+    models_dir: str | Path,
+    workers: int | None = 2,
+    progress: bool = True,
+    ray: str | None = None,
+) -> int:
+    """Write (or complete) the dataset of ``job`` under ``out``; returns images written now.
+    Scenes are made by ``workers`` processes, or on the Ray cluster ``ray``
+    (``cornet.parallel.run_tasks``); the files are the same either way."""
     out, models_dir = Path(out), Path(models_dir)
     if not models_dir.is_dir():
         raise InputError(f"{models_dir}: no such models folder")
@@ -299,20 +308,11 @@ def synthesize(out: str | Path, job: SynthJob, models_dir: str | Path, workers: 
         bar = tqdm(total=job.images, initial=done_before, unit="img", desc=f"synth {out.name}", smoothing=0.05)
     written = 0
     try:
-        if workers <= 1:
-            _init_worker(job, models_dir)
-            results = (_work((out, s)) for s in pending)
-            for _, count in results:
-                written += count
-                if bar:
-                    bar.update(count)
-        else:
-            context = multiprocessing.get_context("spawn")  # a GL context must not cross a fork
-            with context.Pool(workers, initializer=_init_worker, initargs=(job, models_dir)) as pool:
-                for _, count in pool.imap_unordered(_work, [(out, s) for s in pending]):
-                    written += count
-                    if bar:
-                        bar.update(count)
+        tasks = [(out.resolve(), s) for s in pending]
+        for _, count in run_tasks(_work, tasks, _init_worker, (job, models_dir.resolve()), workers, ray):
+            written += count
+            if bar:
+                bar.update(count)
     except OSError as error:
         if error.errno == 28:  # ENOSPC
             raise CornetError(

@@ -1,0 +1,115 @@
+"""Long work as independent tasks: here, in a process pool, or on a Ray cluster.
+
+Synthesis and evaluation are each a list of independent tasks (scenes; images) run by
+workers that first load what every task needs (models, renderer, detector). :func:`run_tasks`
+runs them in this process, in a pool of spawned processes (``--workers``), or in Ray actors,
+one CPU each, anywhere in a cluster (``--ray``), and yields the results as they come. The
+tasks, their seeds and what the caller writes do not change, so the outputs are the same.
+
+Every node must see the paths the tasks name (the models and output folder of ``synth``,
+the dataset of ``eval``): one machine, or a shared filesystem. Ray is an optional extra
+(``pip install 'cornet[ray]'``).
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+import socket
+from collections.abc import Callable, Iterable, Iterator
+from typing import Any
+
+from cornet.errors import CornetError
+
+
+def _ray():
+    try:
+        import ray
+    except ImportError:
+        raise CornetError("--ray needs the optional extra: pip install 'cornet[ray]'") from None
+    return ray
+
+
+def connect(address: str) -> int:
+    """Join the Ray cluster at ``address`` ("auto": the one this machine belongs to; "local":
+    start one here), unless this process has already; returns the cluster's CPU count."""
+    ray = _ray()
+    if not ray.is_initialized():
+        if address not in ("auto", "local"):
+            _check_reachable(address)
+        try:
+            if address == "local":
+                ray.init(include_dashboard=False, log_to_driver=False)
+            else:
+                ray.init(address=address, log_to_driver=False)
+        except ConnectionError as error:
+            raise CornetError(f"--ray {address}: no Ray cluster to join ({error}); start one with `ray start --head`, "
+                              "or pass --ray local") from None  # fmt: skip
+    return int(ray.cluster_resources().get("CPU", 1))
+
+
+def _check_reachable(address: str, seconds: float = 5.0) -> None:
+    """Ray retries an address that nobody answers for minutes; a plain TCP connection tells at once."""
+    host, _, port = address.removeprefix("ray://").rpartition(":")
+    try:
+        socket.create_connection((host, int(port)), timeout=seconds).close()
+    except ValueError:
+        raise CornetError(f"--ray {address}: not an address; give HOST:PORT, auto or local") from None
+    except OSError as error:
+        raise CornetError(f"--ray {address}: nothing answers there ({error}); is the Ray head running?") from None
+
+
+class _Worker:
+    """A Ray actor that runs ``initializer(*initargs)`` once, then tasks, as a pool process does."""
+
+    def __init__(self, initializer: Callable, initargs: tuple) -> None:
+        initializer(*initargs)
+
+    def run(self, function: Callable, task: Any) -> Any:
+        return function(task)
+
+
+def map_unordered(
+    address: str,
+    initializer: Callable,
+    initargs: tuple,
+    function: Callable,
+    tasks: Iterable,
+    workers: int | None = None,
+) -> Iterator:
+    """``multiprocessing.Pool(workers, initializer, initargs).imap_unordered(function, tasks)``
+    on Ray: ``workers`` actors (default: one per CPU of the cluster). The functions must be
+    importable on every node (module-level functions of an installed cornet)."""
+    ray = _ray()
+    from ray.util import ActorPool
+
+    cpus = connect(address)
+    tasks = list(tasks)
+    count = max(1, min(workers or cpus, len(tasks) or 1))
+    actor = ray.remote(num_cpus=1)(_Worker)
+    pool = ActorPool([actor.remote(initializer, initargs) for _ in range(count)])
+    yield from pool.map_unordered(lambda worker, task: worker.run.remote(function, task), tasks)
+
+
+def run_tasks(
+    function: Callable,
+    tasks: Iterable,
+    initializer: Callable,
+    initargs: tuple,
+    workers: int | None = 2,
+    ray: str | None = None,
+) -> Iterator:
+    """``function(task)`` for every task, in the order they finish, each worker having run
+    ``initializer(*initargs)`` first: on the Ray cluster ``ray`` (``workers`` actors, default
+    one per CPU), else in ``workers`` spawned processes (a GL context must not cross a fork),
+    else (``workers`` ≤ 1) here."""
+    if ray:
+        yield from map_unordered(ray, initializer, initargs, function, tasks, workers)
+        return
+    workers = 2 if workers is None else workers
+    if workers <= 1:
+        initializer(*initargs)
+        for task in tasks:
+            yield function(task)
+        return
+    with multiprocessing.get_context("spawn").Pool(workers, initializer=initializer, initargs=initargs) as pool:
+        yield from pool.imap_unordered(function, tasks)
