@@ -294,6 +294,17 @@ torch.save({"start": held["start"], "end": held["model"].state_dict()}, out / f"
 """
 
 
+def test_each_rank_takes_its_batch_of_every_step_and_a_resumed_shard_continues_it():
+    from cornet.detector.distributed import Ranks, shard
+
+    order = np.arange(20)
+    parts = [shard(order, 2, Ranks(rank, 3)) for rank in range(3)]
+    assert parts[0] == [0, 1, 6, 7, 12, 13] and parts[2] == [4, 5, 10, 11, 16, 17]  # 18, 19: no whole step
+    assert sorted(i for part in parts for i in part) == list(range(18))
+    # A run resumed after step 1 shards the rest of the epoch's order (what train does).
+    assert shard(order[6:18], 2, Ranks(1, 3)) == parts[1][2:]
+
+
 def test_two_processes_under_torchrun_train_as_one_on_their_combined_batch(tiny_dataset, tmp_path):
     script = tmp_path / "train_ranks.py"
     script.write_text(_DDP_SCRIPT)
