@@ -1,7 +1,9 @@
-"""Shared fixtures: small meshes with known corners, and the bundled T-LESS models."""
+"""Shared fixtures: small meshes with known corners, the bundled T-LESS models, and a way
+to hide an installed optional package."""
 
 from __future__ import annotations
 
+import builtins
 import warnings
 
 import numpy as np
@@ -40,6 +42,18 @@ def chamfered_box(half: tuple[float, float, float] = (30, 20, 15), width: float 
 
 def cylinder(radius: float = 20.0, height: float = 50.0, sections: int = 64) -> CadModel:
     return from_trimesh(trimesh.creation.cylinder(radius, height, sections=sections), "cylinder")
+
+
+def hide_package(monkeypatch, package: str) -> None:
+    """Make ``import package`` (and its submodules) fail, as where its extra is not installed."""
+    real_import = builtins.__import__
+
+    def without(name, *args, **kwargs):
+        if name == package or name.startswith(package + "."):
+            raise ImportError(name)
+        return real_import(name, *args, **kwargs)
+
+    monkeypatch.setattr(builtins, "__import__", without)
 
 
 @pytest.fixture(scope="session")

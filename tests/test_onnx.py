@@ -2,11 +2,11 @@
 
 from __future__ import annotations
 
-import builtins
 from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import hide_package
 
 from cornet.assets import TLESS_MODELS
 from cornet.cli import main
@@ -89,14 +89,7 @@ def test_foreign_and_corrupt_onnx_files_fail_clearly(exported, tmp_path):
 
 
 def test_onnx_runtime_without_the_extra_names_it(monkeypatch):
-    real_import = builtins.__import__
-
-    def no_onnxruntime(name, *args, **kwargs):
-        if name == "onnxruntime":
-            raise ImportError(name)
-        return real_import(name, *args, **kwargs)
-
-    monkeypatch.setattr(builtins, "__import__", no_onnxruntime)
+    hide_package(monkeypatch, "onnxruntime")
     with pytest.raises(CornetError, match=r"cornet\[onnx\]"):
         Detector(DEFAULT_CHECKPOINT.with_suffix(".onnx"), runtime="onnx")
 

@@ -3,11 +3,11 @@ stopped run completes there."""
 
 from __future__ import annotations
 
-import builtins
 import math
 import random
 
 import pytest
+from conftest import hide_package
 
 from cornet.assets import TLESS_MODELS
 from cornet.data.bop import BopDataset
@@ -20,14 +20,7 @@ from cornet.synth.scene import SceneSettings
 
 
 def test_ray_without_the_extra_names_it(monkeypatch):
-    real_import = builtins.__import__
-
-    def no_ray(name, *args, **kwargs):
-        if name == "ray":
-            raise ImportError(name)
-        return real_import(name, *args, **kwargs)
-
-    monkeypatch.setattr(builtins, "__import__", no_ray)
+    hide_package(monkeypatch, "ray")
     with pytest.raises(CornetError, match=r"cornet\[ray\]"):
         list(run_tasks(math.factorial, range(2), random.seed, (0,), ray="auto"))
 

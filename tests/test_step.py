@@ -6,6 +6,7 @@ import math
 
 import numpy as np
 import pytest
+from conftest import hide_package
 
 from cornet.corners import find_corners
 from cornet.mesh import CadModel, MeshError, load_mesh
@@ -120,18 +121,9 @@ def test_step_file_that_is_not_step_is_refused_with_its_name(tmp_path):
 
 
 def test_step_without_the_extra_names_it(tmp_path, monkeypatch):
-    import builtins
-
-    real_import = builtins.__import__
-
-    def no_ocp(name, *args, **kwargs):
-        if name == "OCP" or name.startswith("OCP."):
-            raise ImportError(name)
-        return real_import(name, *args, **kwargs)
-
     path = tmp_path / "part.step"
     path.write_text("ISO-10303-21;\n")
-    monkeypatch.setattr(builtins, "__import__", no_ocp)
+    hide_package(monkeypatch, "OCP")
     with pytest.raises(MeshError, match=r"part\.step.*cornet\[step\]"):
         load_mesh(path)
 
