@@ -5,16 +5,21 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from cornet.corners import PERMUTATIONS, extract_corners
 from cornet.eval.metrics import add_symmetric
-from cornet.geometry import Camera, Pose, axis_angle_to_matrix, random_rotation
+from cornet.geometry import Camera, Pose, axis_angle_to_matrix, project, random_rotation
 from cornet.pose.image_refine import (
+    CornerEvidence,
+    consistent_with_corners,
     contour_points,
     gauss_newton_step,
     refine_to_image,
     refine_where_better,
     search_edges,
 )
+from cornet.pose.ransac import refine_poses
 from cornet.pose.score import image_gradients, score_poses
+from cornet.pose.simulate import facing_corners, noisy_detections
 from cornet.render import RenderObject, TexturedPlane, get_renderer
 from cornet.symmetry import find_symmetries
 from cornet.synth.textures import random_texture
@@ -100,6 +105,51 @@ def test_refinement_never_turns_a_correct_pose_into_a_wrong_one(tless_models):
         for start, result in zip(starts, kept, strict=True):
             # Edges fix depth weakly: a kept pose may move a little, never out of the 10% band.
             assert _error(model, result, pose) < 0.1, (obj_id, _error(model, start, pose))
+
+
+def _evidence(corners, pose: Pose, rng, apex_sigma: float, arm_sigma: float, count: int):
+    """Evidence of ``count`` facing corners detected with noise, all inliers, matched right."""
+    chosen = rng.permutation(facing_corners(corners, pose))[:count]
+    detected = noisy_detections(corners, chosen, pose, CAMERA, 20.0, rng, apex_sigma, arm_sigma)
+    # noisy_detections orders each detection at random: put it back in the corner's order
+    control = corners.control_points(20.0)[chosen]
+    image = project(control, pose, CAMERA)
+    ordered = np.stack([min((d[o] for o in PERMUTATIONS), key=lambda x: np.abs(x - i).sum())
+                        for d, i in zip(detected, image, strict=True)])  # fmt: skip
+    inliers = np.ones(len(chosen), bool)
+    return CornerEvidence(corners.apex, corners.outward, ordered[:, 0], inliers, control, ordered)
+
+
+def test_precise_corners_refuse_a_drift_in_depth_that_edges_allow(tless_models):
+    model = tless_models[8]
+    corners = extract_corners(model)
+    pose = Pose(axis_angle_to_matrix([1.0, 0.3, 0.2], 1.1), np.array([10.0, -5.0, 700.0]))
+    evidence = _evidence(corners, pose, np.random.default_rng(1), 0.5, 0.5, 15)
+    drifted = Pose(pose.R, pose.t * 1.01)  # 7 mm further: the outline moves by a fraction of a pixel
+    assert consistent_with_corners(pose, pose, evidence, CAMERA)
+    assert not consistent_with_corners(pose, drifted, evidence, CAMERA)
+
+
+def test_rough_corners_matched_to_the_wrong_corners_do_not_refuse_the_truth(tless_models):
+    # A pose found with some detections matched to neighbouring CAD corners fits those matches
+    # better than the truth does (here enough to fail a test under its matches, χ² growth 22):
+    # judged by each pose's own matches, the truth explains the detected apexes as well.
+    model = tless_models[8]
+    corners = extract_corners(model)
+    pose = Pose(axis_angle_to_matrix([1.0, 0.3, 0.2], 1.1), np.array([10.0, -5.0, 700.0]))
+    right = _evidence(corners, pose, np.random.default_rng(3), 2.0, 14.0, 12)
+    apexes = right.model_points[:3, 0]
+    wrong_corners = [np.argsort(np.linalg.norm(corners.apex - a, axis=1))[1] for a in apexes]  # the nearest other
+    model_points = right.model_points.copy()
+    model_points[:3] = corners.control_points(20.0)[wrong_corners]
+    fitted = refine_poses(pose.R[None], pose.t[None], model_points[None, :, 0], right.image_points[None, :, 0],
+                          np.ones((1, 12)), CAMERA)  # fmt: skip
+    start = Pose(fitted[0][0], fitted[1][0])
+    matched_errors = [np.sum((project(model_points[:, 0], p, CAMERA) - right.detected) ** 2) for p in (start, pose)]
+    assert matched_errors[0] < matched_errors[1]  # under the wrong matches, the truth looks worse
+    evidence = CornerEvidence(right.apexes, right.outward, right.detected, right.inliers, model_points,
+                              right.image_points)  # fmt: skip
+    assert consistent_with_corners(start, pose, evidence, CAMERA)
 
 
 def test_a_wrong_pose_refined_does_not_outscore_the_right_one(tless_models):

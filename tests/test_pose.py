@@ -9,8 +9,9 @@ from conftest import cylinder
 from cornet.corners import extract_corners
 from cornet.errors import CornetError
 from cornet.eval.metrics import add_symmetric
-from cornet.geometry import Camera, GeometryError, Pose, axis_angle_to_matrix, random_rotation
+from cornet.geometry import Camera, GeometryError, Pose, axis_angle_to_matrix, project, random_rotation, rotation_angle
 from cornet.pose import PoseSettings, estimate_poses
+from cornet.pose.ransac import refine_poses
 from cornet.pose.score import score_poses
 from cornet.pose.simulate import facing_corners, noisy_detections, outlier_detections
 from cornet.render import RenderObject, TexturedPlane, get_renderer
@@ -155,6 +156,28 @@ def test_two_instances_give_two_poses(tless_models):
     results = estimate_poses(model, corners, detected, image, CAMERA, PoseSettings(spacing=SPACING))
     found = [min(_add(model, r.pose, truth) for r in results[:2]) for truth in (left, right)]
     assert max(found) < 0.02 * model.diameter
+
+
+def test_batched_refinement_converges_every_pose_and_ignores_points_of_weight_zero():
+    rng = np.random.default_rng(5)
+    truths = [_random_pose(rng) for _ in range(6)]
+    model_points = rng.uniform(-50, 50, (6, 30, 3))
+    image_points = np.stack([project(m, p, CAMERA) for m, p in zip(model_points, truths, strict=True)])
+    weights = np.ones((6, 30))
+    image_points[:, :8] += rng.uniform(40, 80, (6, 8, 2))  # outliers, left out by their weight
+    weights[:, :8] = 0.0
+    starts = [Pose(axis_angle_to_matrix(rng.normal(size=3), np.radians(8)) @ p.R, p.t + rng.normal(0, 15, 3))
+              for p in truths]  # fmt: skip
+    R, t = refine_poses(
+        np.stack([p.R for p in starts]), np.stack([p.t for p in starts]), model_points, image_points, weights, CAMERA
+    )
+    for k, truth in enumerate(truths):
+        assert np.degrees(rotation_angle(R[k], truth.R)) < 0.01
+        assert np.linalg.norm(t[k] - truth.t) < 0.01
+    # A pose whose points all weigh zero has nothing to fit: it stays where it was.
+    R, t = refine_poses(starts[0].R[None], starts[0].t[None], model_points[:1], image_points[:1],
+                        np.zeros((1, 30)), CAMERA)  # fmt: skip
+    assert np.allclose(R[0], starts[0].R) and np.allclose(t[0], starts[0].t)
 
 
 def test_same_input_same_output(tless_models):

@@ -10,8 +10,10 @@
 3. in each pool, the ``max_clustered`` poses with most inliers (at least ``min_inliers``;
    1: a single visible corner is enough) are clustered (near-identical poses are one); the
    best clusters (``max_refined`` in all) are refined by Levenberg-Marquardt on all their
-   inlier correspondences, and their inliers counted again by the last rule;
-4. poses behind the camera or projecting outside the image are dropped;
+   inlier correspondences (all at once, ``ransac.refine_poses``), and their inliers counted
+   again by the last rule;
+4. poses behind the camera or projecting outside the image are dropped, and refined poses
+   that coincide are clustered again into one;
 5. the best ``max_scored`` by inliers are rendered and scored against the image gradients;
 6. the ``image_refine_top`` best distinct ones are refined against the image's edges
    (``cornet.pose.image_refine``), each kept where the image agrees better and its corners
@@ -33,8 +35,16 @@ from cornet.errors import CornetError
 from cornet.eval.metrics import mask_iou
 from cornet.geometry import Camera, Pose, rotation_angle
 from cornet.mesh import CadModel
-from cornet.pose.image_refine import ImageRefineSettings, refine_where_better
-from cornet.pose.ransac import Hypotheses, MatchRule, all_hypotheses, cluster_poses, match_detections, refine
+from cornet.pose.image_refine import CornerEvidence, ImageRefineSettings, refine_where_better
+from cornet.pose.ransac import (
+    Hypotheses,
+    MatchRule,
+    all_hypotheses,
+    cluster_poses,
+    match_detections,
+    point_weights,
+    refine_poses,
+)
 from cornet.pose.score import image_gradients, masks_in_image, score_poses
 
 
@@ -59,7 +69,10 @@ class PoseSettings:
     cluster_angle_deg: float = 10.0
     cluster_distance: float = 0.05  # × diameter
     max_clustered: int = 3000
-    max_refined: int = 96
+    # With simulated detections (bench/pose_noise.py, 3 noise levels, 50 scenes each) 256
+    # refined clusters find 60% at noise (4, 14) px and 40% at (6, 20), against 54% and 36%
+    # with 96 (batched, 256 cost what 96 did one by one).
+    max_refined: int = 256
     max_scored: int = 32
     max_scored_single: int = 160
     nms_iou: float = 0.5
@@ -138,25 +151,48 @@ def _check_detections(points: np.ndarray) -> np.ndarray:
     return points
 
 
-def _refine_hypothesis(
-    single: Hypotheses, rule: MatchRule, settings: PoseSettings, model_points, corners: Corners, detected, camera
+def _refine_hypotheses(
+    hypotheses: Hypotheses, rule: MatchRule, settings: PoseSettings, model_points, corners: Corners, detected, camera
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Levenberg–Marquardt on the inliers of one hypothesis, coarse to fine: a pose from one
+    """Levenberg–Marquardt on the inliers of each hypothesis, coarse to fine: a pose from one
     corner is rough, so its first matches are sought further away; each round tightens the
-    tolerance."""
-    R, t = single.R[0], single.t[0]
-    for factor in settings.refine_schedule:
+    tolerance. A hypothesis left without inliers keeps its last pose. The matching of a
+    round is one vectorised call for all hypotheses.
+
+    Returns:
+        R (H, 3, 3) and t (H, 3).
+    """
+    R, t = hypotheses.R.copy(), hypotheses.t.copy()
+    active = np.arange(len(hypotheses))
+    for round_index, factor in enumerate(settings.refine_schedule):
+        if len(active) == 0:
+            break
         tolerance = factor * rule.tolerance
-        current = Hypotheses(R[None], t[None], single.corner, single.detection, single.sigma)
+        current = Hypotheses(R[active], t[active], hypotheses.corner[active], hypotheses.detection[active],
+                             hypotheses.sigma[active])  # fmt: skip
         (found,) = match_detections(
             current, model_points, corners.outward, detected, camera, [rule.with_tolerance(tolerance)], settings.orders
         )
-        members = np.flatnonzero(found.inliers(tolerance)[0])
-        if len(members) == 0:
+        inliers = found.inliers(tolerance)
+        keep = inliers.any(axis=1)
+        active, inliers = active[keep], inliers[keep]
+        if len(active) == 0:
             break
-        corner_ids, sigmas = found.corner[0, members], found.sigma[0, members]
-        R, t = refine(R, t, model_points, detected, members, corner_ids, sigmas, camera, rule.apex_weight,
-                      settings.orders)  # fmt: skip
+        # Each hypothesis's inlier detections first, padded to the most inliers (weight 0).
+        most = int(inliers.sum(axis=1).max())
+        members = np.argsort(~inliers, axis=1, kind="stable")[:, :most]  # (A, M) detection indices
+        used = np.take_along_axis(inliers, members, axis=1)
+        corner_ids = np.take_along_axis(found.corner[keep], members, axis=1)
+        relabelled = np.stack(settings.orders)[np.take_along_axis(found.sigma[keep], members, axis=1)]  # (A, M, 7)
+        object_points = model_points[corner_ids]  # (A, M, 7, 3)
+        image_points = detected[members[..., None], relabelled]  # (A, M, 7, 2)
+        weights = used[:, :, None] * point_weights(max(1, round(rule.apex_weight)))[None, None, :]
+        R[active], t[active] = refine_poses(
+            R[active], t[active], object_points.reshape(len(active), -1, 3), image_points.reshape(len(active), -1, 2),
+            weights.reshape(len(active), -1), camera,
+            # The matches of a coarse round are sought again in the next: a few steps suffice.
+            iterations=10 if round_index == len(settings.refine_schedule) - 1 else 3,
+        )  # fmt: skip
     return R, t
 
 
@@ -248,14 +284,14 @@ def estimate_poses(
             settings.cluster_distance * diameter,
             max(1, settings.max_refined // len(rules)),
         )
-        for h in keep[clusters]:
-            R, t = _refine_hypothesis(hypotheses.take(np.array([h])), rule, settings, model_points, corners, detected,
-                                      camera)  # fmt: skip
-            rotations.append(R)
-            translations.append(t)
-            sources.append(h)
-    refined = hypotheses.take(np.array(sources))
-    refined = Hypotheses(np.array(rotations), np.array(translations), refined.corner, refined.detection, refined.sigma)
+        R, t = _refine_hypotheses(hypotheses.take(keep[clusters]), rule, settings, model_points, corners, detected,
+                                  camera)  # fmt: skip
+        rotations.append(R)
+        translations.append(t)
+        sources.append(keep[clusters])
+    refined = hypotheses.take(np.concatenate(sources))
+    refined = Hypotheses(np.concatenate(rotations), np.concatenate(translations), refined.corner, refined.detection,
+                         refined.sigma)  # fmt: skip
     final_rule = rules[-1]
     (refined_matches,) = match_detections(
         refined, model_points, corners.outward, detected, camera, [final_rule], settings.orders
@@ -271,12 +307,17 @@ def estimate_poses(
     valid = (centres[:, 2] > diameter) & (u >= 0) & (u < camera.width) & (v >= 0) & (v < camera.height)
     valid &= refined_counts >= settings.min_inliers
     candidates = np.flatnonzero(valid)
-    candidates = candidates[np.argsort(-refined_counts[candidates], kind="stable")]
+    # Refinement brings many hypotheses to one pose: score each pose once, so that the budget
+    # reaches the poses of other instances, which explain fewer corners.
+    candidates = candidates[
+        cluster_poses(refined.R[candidates], refined.t[candidates], refined_counts[candidates].astype(float),
+                      np.radians(settings.cluster_angle_deg), settings.cluster_distance * diameter)
+    ]  # fmt: skip
     # With one inlier at most, nothing but the image can tell the poses apart: score more.
     budget = settings.max_scored if refined_counts.max(initial=0) > 1 else settings.max_scored_single
     candidates = candidates[:budget]
     times.refinement += time.perf_counter() - start
-    times.counts["clusters"] = len(sources)
+    times.counts["clusters"] = len(refined)
     times.counts["scored"] = len(candidates)
     if len(candidates) == 0:
         return []
@@ -299,16 +340,18 @@ def estimate_poses(
     top = _distinct_best(poses, ranking, settings.image_refine_top, settings.cluster_angle_deg,
                          settings.cluster_distance * diameter)  # fmt: skip
     if len(top):
-        anchors = []
+        evidence = []
         control = corners.control_points(settings.spacing)
         for k in top:
             members = np.flatnonzero(refined_inliers[candidates[k]])
-            sigmas = refined_matches.sigma[candidates[k], members]
-            seen = [detected[j][settings.orders[s]] for j, s in zip(members, sigmas, strict=True)]
-            anchors.append((control[refined_matches.corner[candidates[k], members]], np.reshape(seen, (-1, 7, 2))))
+            relabelled = np.stack(settings.orders)[refined_matches.sigma[candidates[k], members]]  # (M, 7)
+            matched = control[refined_matches.corner[candidates[k], members]]
+            inliers = refined_inliers[candidates[k]]
+            evidence.append(CornerEvidence(corners.apex, corners.outward, detected[:, 0], inliers, matched,
+                                           detected[members[:, None], relabelled]))  # fmt: skip
         refined_poses, scores[top], replaced = refine_where_better(
             model, [poses[k] for k in top], scores[top], image, gradient, camera, settings.image_refine,
-            settings.score_crop, settings.orientation_score, anchors, scoring_model,
+            settings.score_crop, settings.orientation_score, evidence, scoring_model,
         )  # fmt: skip
         for k, pose in zip(top, refined_poses, strict=True):
             poses[k] = pose

@@ -207,53 +207,97 @@ def refine_to_image(
     return pose
 
 
-# χ² with 6 degrees of freedom (a pose), 95%: how much worse a pose may explain its corners
-# than their own best fit before it contradicts them.
+# χ² with 6 degrees of freedom (a pose), 95%: how much worse a pose may explain the detected
+# corners than the pose they were found with before it contradicts them.
 _CHI2_6DOF_95 = 12.6
+# A detection's squared error counts at most this many σ² (3σ): further off, it is an outlier
+# to the pose, whichever pose it is.
+_TRUNCATION = 9.0
+_NOISE_FLOOR_PX = 0.25  # a floor to the estimated noise, for poses that fit their points exactly
 # Arms at most this many times noisier than the apexes count in the test below.
 _PRECISE_ARMS = 2.0
-# Fewer corners than this fit their pose so closely that their residuals say little of the noise.
+# Fewer inliers than this fit their pose so closely that their residuals say little of the noise.
 _CORNERS_FOR_ARM_NOISE = 6
 
 
-def consistent_with_corners(
-    start: Pose, end: Pose, model_points: np.ndarray, image_points: np.ndarray, camera: Camera
-) -> bool:
-    """Whether ``end`` explains the corners' points about as well as ``start``, their
-    least-squares pose, did: the growth of the squared reprojection errors, each point in
-    units of its kind's noise, stays within what six degrees of freedom explain 95% of the
-    time. The kinds are apexes (column 0) and the other control points, each with its noise
-    estimated from its median error at ``start``. The other points count only where there are
-    enough corners (6) to tell their noise and they are nearly as precise as the apexes:
-    then they fix depth, which apexes alone hardly do; a
-    detector's usual arms are several times rougher, and biased, and would only hold the pose
-    to their bias. Points off by more than three times their noise at ``start`` (inliers by
-    chance) are left out.
+@dataclass(frozen=True)
+class CornerEvidence:
+    """The detected corners a pose was found from.
 
-    Args:
-        model_points: (M, K, 3), K = 1 (apexes) or 7 (control points, apex first).
-        image_points: (M, K, 2), in the same order.
+    Attributes:
+        apexes: (C, 3) CAD corner apexes; outward: (C, 3) their outward directions (model frame).
+        detected: (D, 2) detected apexes (pixels).
+        inliers: (D,) bool, the detections the pose explained.
+        model_points: (M, 7, 3) and image_points: (M, 7, 2), the control points of the M
+            inliers and of the CAD corners they were matched to, in the matched order.
     """
-    model_points = np.asarray(model_points, dtype=np.float64).reshape(len(model_points), -1, 3)
-    image_points = np.asarray(image_points, dtype=np.float64).reshape(len(image_points), -1, 2)
-    if len(model_points) == 0:
+
+    apexes: np.ndarray
+    outward: np.ndarray
+    detected: np.ndarray
+    inliers: np.ndarray
+    model_points: np.ndarray
+    image_points: np.ndarray
+
+    def apex_errors(self, pose: Pose, camera: Camera) -> np.ndarray:
+        """(D,) pixels from each detected apex to the nearest CAD apex that faces the camera
+        under ``pose`` (inf where none does)."""
+        cam = pose.apply(self.apexes)
+        facing = np.sum((self.outward @ pose.R.T) * -cam, axis=1) > 0
+        if not facing.any():
+            return np.full(len(self.detected), np.inf)
+        projected = project(self.apexes[facing], pose, camera)
+        return np.linalg.norm(self.detected[:, None] - projected[None], axis=2).min(axis=1)
+
+    def arm_errors(self, pose: Pose, camera: Camera) -> np.ndarray:
+        """(M, 6) pixels from each inlier's six other control points to their matched CAD points."""
+        projected = project(self.model_points[:, 1:].reshape(-1, 3), pose, camera).reshape(-1, 6, 2)
+        return np.linalg.norm(projected - self.image_points[:, 1:], axis=2)
+
+
+def _noise(errors: np.ndarray) -> float:
+    """σ of 2D Gaussian errors from the norms (N,) of their residuals after a pose fit: the
+    median of the norm is 1.177 σ; the fit took six degrees of freedom."""
+    equations = 2 * errors.size
+    unbiased = np.sqrt(equations / (equations - 6)) if equations > 6 else 1.0
+    return max(float(np.median(errors)) / 1.177 * unbiased, _NOISE_FLOOR_PX)
+
+
+def consistent_with_corners(start: Pose, end: Pose, evidence: CornerEvidence, camera: Camera) -> bool:
+    """Whether ``end`` explains the detected corners about as well as ``start`` did: the
+    growth of a cost, each error in units of its kind's noise, stays within what six
+    degrees of freedom explain 95% of the time.
+
+    Apexes: each pose is judged by its own matches (every detected apex to the nearest facing
+    CAD apex), since a pose off by a tenth of the object matches some detections to the
+    wrong corners, by a truncated quadratic (MSAC) Σ min(e²/σ², 9) over all detections. σ,
+    the apexes' noise, is estimated from the inliers' errors at ``start``.
+
+    The other control points count where there are enough inliers (6) to tell their noise
+    and they are nearly as precise as the apexes: then they fix depth, which apexes alone
+    hardly do, and ``start`` matched its corners right; they are compared under ``start``'s
+    matches, those off by more than 3σ there left out. A detector's usual arms are several
+    times rougher, and biased, and would only hold the pose to their bias. Where the corners
+    are precise they hold the pose (edges fix depth weakly); where they are rough the image is
+    free to correct it.
+    """
+    before = evidence.apex_errors(start, camera)
+    inliers = evidence.inliers & np.isfinite(before)
+    if not inliers.any():
         return True
-    flat = model_points.reshape(-1, 3)
-    shape = model_points.shape[:2]
-    before = np.linalg.norm(project(flat, start, camera).reshape(*shape, 2) - image_points, axis=2)
-    after = np.linalg.norm(project(flat, end, camera).reshape(*shape, 2) - image_points, axis=2)
+    sigma = _noise(before[inliers])
 
-    def noise(errors: np.ndarray) -> float:
-        return max(float(np.median(errors)) / 1.177, 0.25)  # the median of a 2D Gaussian's norm is 1.177 σ
+    def msac(errors: np.ndarray) -> float:
+        return float(np.sum(np.minimum((errors / sigma) ** 2, _TRUNCATION)))
 
-    kinds = [(before[:, 0], after[:, 0], noise(before[:, 0]))]
-    arms_known = before.shape[1] > 1 and len(before) >= _CORNERS_FOR_ARM_NOISE
-    if arms_known and noise(before[:, 1:]) <= _PRECISE_ARMS * kinds[0][2]:
-        kinds.append((before[:, 1:].ravel(), after[:, 1:].ravel(), noise(before[:, 1:])))
-    growth = 0.0
-    for b, a, sigma in kinds:
-        kept = b < 3 * sigma * 1.177
-        growth += float(np.sum(a[kept] ** 2 - b[kept] ** 2)) / sigma**2
+    growth = msac(evidence.apex_errors(end, camera)) - msac(before)
+    if len(evidence.model_points) >= _CORNERS_FOR_ARM_NOISE:
+        arms_before = evidence.arm_errors(start, camera)
+        arm_sigma = _noise(arms_before)
+        if arm_sigma <= _PRECISE_ARMS * sigma:
+            kept = arms_before < 3 * 1.177 * arm_sigma
+            arms_after = evidence.arm_errors(end, camera)
+            growth += float(np.sum(arms_after[kept] ** 2 - arms_before[kept] ** 2)) / arm_sigma**2
     return growth <= _CHI2_6DOF_95
 
 
@@ -267,15 +311,13 @@ def refine_where_better(
     settings: ImageRefineSettings = ImageRefineSettings(),
     crop: tuple[int, int] = (160, 120),
     orientation: bool = True,
-    anchors: list[tuple[np.ndarray, np.ndarray]] | None = None,
+    evidence: list[CornerEvidence] | None = None,
     scoring_model: CadModel | None = None,
 ) -> tuple[list[Pose], np.ndarray, np.ndarray]:
     """Refine each pose (:func:`refine_to_image`) and keep the result where its gradient score
     beats the pose's ``scores`` (N,), computed with the same ``crop`` and ``orientation``, and
-    where it does not contradict the pose's ``anchors``: the (model points (M, K, 3), image
-    points (M, K, 2)) it was found from, the control points of its inlier corners
-    (:func:`consistent_with_corners`). Where the corners were precise, they hold the pose
-    (edges fix depth weakly); where they were rough, the image is free to correct it.
+    where it does not contradict the detected corners it was found from, ``evidence``
+    (:func:`consistent_with_corners`).
 
     ``model`` is refined against the image in full detail (a simplified mesh's outline is
     off by its cell size, a bias the refinement would follow); ``scoring_model`` (default:
@@ -288,7 +330,7 @@ def refine_where_better(
     moved_scores, _, _ = score_poses(scoring_model or model, moved, image, camera, crop, orientation, gradient)
     better = moved_scores > np.asarray(scores)
     for k, (start, end) in enumerate(zip(poses, moved, strict=True)):
-        if better[k] and anchors is not None:
-            better[k] = consistent_with_corners(start, end, *anchors[k], camera)
+        if better[k] and evidence is not None:
+            better[k] = consistent_with_corners(start, end, evidence[k], camera)
     chosen = [m if b else p for p, m, b in zip(poses, moved, better, strict=True)]
     return chosen, np.where(better, moved_scores, scores), better

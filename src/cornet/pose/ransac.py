@@ -14,6 +14,7 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from cornet.corners import PERMUTATIONS
 from cornet.geometry import Camera
@@ -290,35 +291,77 @@ def _close_pairs(
     return h[near], c[near], d[near]
 
 
-def refine(
+def refine_poses(
     R: np.ndarray,
     t: np.ndarray,
-    model_points: np.ndarray,
-    detected: np.ndarray,
-    inlier_detections: np.ndarray,
-    corners: np.ndarray,
-    sigmas: np.ndarray,
+    object_points: np.ndarray,
+    image_points: np.ndarray,
+    weights: np.ndarray,
     camera: Camera,
-    apex_weight: float = 1.0,
-    orders: tuple[np.ndarray, ...] = PERMUTATIONS,
+    iterations: int = 10,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Levenberg-Marquardt on the 7 correspondences of every inlier (detection relabelled by
-    ``orders[sigma]``), starting from (R, t); each apex counts ``apex_weight`` times
-    (rounded), the other points once."""
-    rows = np.concatenate([np.zeros(max(1, round(apex_weight)) - 1, int), np.arange(7)])
-    object_points = np.concatenate([model_points[c][rows] for c in corners])
-    image_points = np.concatenate(
-        [detected[j][orders[s]][rows] for j, s in zip(inlier_detections, sigmas, strict=True)]
-    )
-    rvec, tvec = cv2.solvePnPRefineLM(
-        np.ascontiguousarray(object_points),
-        np.ascontiguousarray(image_points, dtype=np.float64),
-        camera.K,
-        None,
-        cv2.Rodrigues(R)[0],
-        t.reshape(3, 1).copy(),
-    )
-    return cv2.Rodrigues(rvec)[0], tvec.ravel()
+    """Levenberg–Marquardt on the weighted squared reprojection errors of many poses at once.
+
+    Each pose has its own points; a weight of 0 leaves a point out (padding). A step is
+    taken where it lowers that pose's cost, and its damping falls; elsewhere the damping
+    rises and the pose stays.
+
+    Args:
+        R: (H, 3, 3); t: (H, 3), model to camera.
+        object_points: (H, M, 3) model frame; image_points: (H, M, 2) pixels.
+        weights: (H, M) ≥ 0.
+
+    Returns:
+        R (H, 3, 3) and t (H, 3), refined.
+    """
+    R, t = np.array(R, dtype=np.float64), np.array(t, dtype=np.float64)
+    X = np.asarray(object_points, dtype=np.float64)
+    y = np.asarray(image_points, dtype=np.float64)
+    w = np.asarray(weights, dtype=np.float64)
+    if len(R) == 0:
+        return R, t
+    K = camera.K
+    damping = np.full(len(R), 1e-3)
+
+    def residuals(R: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        p = np.einsum("hij,hmj->hmi", R, X) + t[:, None, :]
+        z = np.maximum(p[..., 2], 1e-6)
+        u = (K[0, 0] * p[..., 0] + K[0, 1] * p[..., 1]) / z + K[0, 2]
+        v = K[1, 1] * p[..., 1] / z + K[1, 2]
+        r = np.stack([u, v], axis=-1) - y
+        return r, p, np.sum(w * np.sum(r**2, axis=-1), axis=1)
+
+    r, p, cost = residuals(R, t)
+    for _ in range(iterations):
+        # Turns about the points' weighted centre (camera frame), as in image_refine: rotation
+        # and translation stay apart, so one damping suits both. A turn ω moves a point by
+        # ω × q, so a pixel coordinate with gradient g (over the point) changes by ω · (q × g).
+        centre = np.sum(w[..., None] * p, axis=1) / np.maximum(w.sum(axis=1), 1e-12)[:, None]
+        q = p - centre[:, None, :]
+        z = np.maximum(p[..., 2], 1e-6)
+        zero = np.zeros_like(z)
+        du = np.stack([K[0, 0] / z, K[0, 1] / z, -(K[0, 0] * p[..., 0] + K[0, 1] * p[..., 1]) / z**2], axis=-1)
+        dv = np.stack([zero, K[1, 1] / z, -K[1, 1] * p[..., 1] / z**2], axis=-1)
+        Ju = np.concatenate([np.cross(q, du), du], axis=-1)  # (H, M, 6)
+        Jv = np.concatenate([np.cross(q, dv), dv], axis=-1)
+        normal = (Ju * w[..., None]).transpose(0, 2, 1) @ Ju + (Jv * w[..., None]).transpose(0, 2, 1) @ Jv
+        gradient = np.sum(Ju * (w * r[..., 0])[..., None] + Jv * (w * r[..., 1])[..., None], axis=1)
+        diagonal = np.einsum("hii->hi", normal)
+        system = normal + (damping[:, None] * diagonal + 1e-9)[:, :, None] * np.eye(6)
+        delta = -np.linalg.solve(system, gradient[..., None])[..., 0]
+        turn = Rotation.from_rotvec(delta[:, :3]).as_matrix()
+        R_new = turn @ R
+        t_new = np.einsum("hij,hj->hi", turn, t - centre) + centre + delta[:, 3:]
+        r_new, p_new, cost_new = residuals(R_new, t_new)
+        better = cost_new < cost
+        settled = np.where(better, cost - cost_new <= 1e-6 * cost, damping >= 1e4)
+        R[better], t[better], r[better], p[better], cost[better] = (
+            R_new[better], t_new[better], r_new[better], p_new[better], cost_new[better]
+        )  # fmt: skip
+        damping = np.where(better, damping / 10, damping * 10)
+        if np.all(settled):
+            break
+    return R, t
 
 
 def cluster_poses(
