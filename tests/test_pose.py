@@ -178,6 +178,11 @@ def test_batched_refinement_converges_every_pose_and_ignores_points_of_weight_ze
     R, t = refine_poses(starts[0].R[None], starts[0].t[None], model_points[:1], image_points[:1],
                         np.zeros((1, 30)), CAMERA)  # fmt: skip
     assert np.allclose(R[0], starts[0].R) and np.allclose(t[0], starts[0].t)
+    # Nor does one whose points surround the camera (no step is defined); the others still fit.
+    R, t = refine_poses(np.stack([np.eye(3), starts[1].R]), np.stack([np.zeros(3), starts[1].t]), model_points[:2],
+                        image_points[:2], weights[:2], CAMERA)  # fmt: skip
+    assert np.all(np.isfinite(R)) and np.all(np.isfinite(t))
+    assert np.linalg.norm(t[1] - truths[1].t) < 0.01
 
 
 def test_same_input_same_output(tless_models):
