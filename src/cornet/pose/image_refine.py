@@ -41,7 +41,10 @@ class ImageRefineSettings:
     crop: tuple[int, int] = (240, 180)  # rendering window, pixels (the model is scaled to fit)
     max_points: int = 300  # correspondence lines per round
     huber_px: float = 2.0
-    steps_per_round: int = 1  # Gauss–Newton steps on one set of correspondences
+    # Gauss–Newton steps on one set of correspondences. One step per round left poses short of
+    # the edges: from 15° and 10% of the diameter off, 75% came back within 10% with one step,
+    # 85% with three (bench/image_refine_basin.py); the rendering, not the step, is the cost.
+    steps_per_round: int = 3
     min_lines: int = 12  # fewer usable lines than this: stop (the pose is left as it is)
 
 
