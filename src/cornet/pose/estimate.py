@@ -186,7 +186,7 @@ def _refine_hypotheses(
         relabelled = np.stack(settings.orders)[np.take_along_axis(found.sigma[keep], members, axis=1)]  # (A, M, 7)
         object_points = model_points[corner_ids]  # (A, M, 7, 3)
         image_points = detected[members[..., None], relabelled]  # (A, M, 7, 2)
-        weights = used[:, :, None] * point_weights(max(1, round(rule.apex_weight)))[None, None, :]
+        weights = used[:, :, None] * point_weights(rule.apex_weight)[None, None, :]
         R[active], t[active] = refine_poses(
             R[active], t[active], object_points.reshape(len(active), -1, 3), image_points.reshape(len(active), -1, 2),
             weights.reshape(len(active), -1), camera,
