@@ -117,7 +117,7 @@ def _evidence(corners, pose: Pose, rng, apex_sigma: float, arm_sigma: float, cou
     ordered = np.stack([min((d[o] for o in PERMUTATIONS), key=lambda x: np.abs(x - i).sum())
                         for d, i in zip(detected, image, strict=True)])  # fmt: skip
     inliers = np.ones(len(chosen), bool)
-    return CornerEvidence(corners.apex, corners.outward, ordered[:, 0], inliers, control, ordered)
+    return CornerEvidence(corners, ordered[:, 0], inliers, control, ordered)
 
 
 def test_precise_corners_refuse_a_drift_in_depth_that_edges_allow(tless_models):
@@ -147,7 +147,7 @@ def test_rough_corners_matched_to_the_wrong_corners_do_not_refuse_the_truth(tles
     start = Pose(fitted[0][0], fitted[1][0])
     matched_errors = [np.sum((project(model_points[:, 0], p, CAMERA) - right.detected) ** 2) for p in (start, pose)]
     assert matched_errors[0] < matched_errors[1]  # under the wrong matches, the truth looks worse
-    evidence = CornerEvidence(right.apexes, right.outward, right.detected, right.inliers, model_points,
+    evidence = CornerEvidence(right.corners, right.detected, right.inliers, model_points,
                               right.image_points)  # fmt: skip
     assert consistent_with_corners(start, pose, evidence, CAMERA)
 

@@ -343,11 +343,11 @@ def estimate_poses(
         evidence = []
         control = corners.control_points(settings.spacing)
         for k in top:
-            members = np.flatnonzero(refined_inliers[candidates[k]])
+            inliers = refined_inliers[candidates[k]]
+            members = np.flatnonzero(inliers)
             relabelled = np.stack(settings.orders)[refined_matches.sigma[candidates[k], members]]  # (M, 7)
             matched = control[refined_matches.corner[candidates[k], members]]
-            inliers = refined_inliers[candidates[k]]
-            evidence.append(CornerEvidence(corners.apex, corners.outward, detected[:, 0], inliers, matched,
+            evidence.append(CornerEvidence(corners, detected[:, 0], inliers, matched,
                                            detected[members[:, None], relabelled]))  # fmt: skip
         refined_poses, scores[top], replaced = refine_where_better(
             model, [poses[k] for k in top], scores[top], image, gradient, camera, settings.image_refine,

@@ -29,9 +29,11 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from cornet.corners import Corners
 from cornet.geometry import Camera, Pose, project
 from cornet.mesh import CadModel
 from cornet.pose.score import score_poses, score_windows, strongest_gradient
+from cornet.pose.simulate import facing_corners
 from cornet.render import get_renderer
 
 
@@ -228,15 +230,14 @@ class CornerEvidence:
     """The detected corners a pose was found from.
 
     Attributes:
-        apexes: (C, 3) CAD corner apexes; outward: (C, 3) their outward directions (model frame).
+        corners: the CAD model's corners.
         detected: (D, 2) detected apexes (pixels).
         inliers: (D,) bool, the detections the pose explained.
         model_points: (M, 7, 3) and image_points: (M, 7, 2), the control points of the M
             inliers and of the CAD corners they were matched to, in the matched order.
     """
 
-    apexes: np.ndarray
-    outward: np.ndarray
+    corners: Corners
     detected: np.ndarray
     inliers: np.ndarray
     model_points: np.ndarray
@@ -245,11 +246,10 @@ class CornerEvidence:
     def apex_errors(self, pose: Pose, camera: Camera) -> np.ndarray:
         """(D,) pixels from each detected apex to the nearest CAD apex that faces the camera
         under ``pose`` (inf where none does)."""
-        cam = pose.apply(self.apexes)
-        facing = np.sum((self.outward @ pose.R.T) * -cam, axis=1) > 0
-        if not facing.any():
+        facing = facing_corners(self.corners, pose, cosine=0.0)
+        if not len(facing):
             return np.full(len(self.detected), np.inf)
-        projected = project(self.apexes[facing], pose, camera)
+        projected = project(self.corners.apex[facing], pose, camera)
         return np.linalg.norm(self.detected[:, None] - projected[None], axis=2).min(axis=1)
 
     def arm_errors(self, pose: Pose, camera: Camera) -> np.ndarray:
