@@ -1,17 +1,21 @@
 """How the pose search copes with imprecise corners: simulated detections with known noise.
 
     python bench/pose_noise.py [--scenes 10] [--workers 2] [--levels 1,1;2,4;3,8;4,14;6,20]
-                               [--mirrored 0.25] [--set label_orders="'any'"]
+                               [--mirrored 0.25] [--outliers object --outlier-ratio 5]
+                               [--set label_orders="'any'"]
 
 For each of the T-LESS objects 7, 8, 20, 26, 29 (never seen in training), ``--scenes``
 rendered scenes of the object alone on a textured plane, 0.6–0.8 m away. In each, for each
 noise level (apex σ, other points σ, in pixels): half of the camera-facing corners, their
 control points projected at the true pose with that Gaussian noise, each in a random
 cyclic ordering (``--mirrored``: that share in a mirrored one instead, as a detector unsure
-of a corner's handedness gives), and as many outliers again (``cornet.pose.simulate``). Found = the
-best-ranked pose is within 10% of the diameter (ADD up to the symmetries found from the
-geometry: stricter than T-LESS's ADI). Prints the share found per object and noise level,
-overall, and the mean seconds of the search per object.
+of a corner's handedness gives), and as many outliers again (``cornet.pose.simulate``) anywhere
+in the image (``--outliers object``: within the object's box instead, ``--outlier-ratio``
+times as many as true detections; the shipped detector's false detections crowd the object,
+about five for each true one on the single-object bench). Found = the best-ranked pose is
+within 10% of the diameter (ADD up to the symmetries found from the geometry: stricter than
+T-LESS's ADI). Prints the share found per object and noise level, overall, and the mean
+seconds of the search per object.
 """
 
 from __future__ import annotations
@@ -42,7 +46,7 @@ class Trial:
 _STATE: dict = {}
 
 
-def _init(seed: int, overrides: dict, mirrored: float) -> None:
+def _init(seed: int, overrides: dict, mirrored: float, outliers: tuple[str, float]) -> None:
     from cornet.assets import TLESS_MODELS
     from cornet.mesh import MeshWarning
     from cornet.symmetry import find_symmetries
@@ -52,6 +56,7 @@ def _init(seed: int, overrides: dict, mirrored: float) -> None:
     warnings.simplefilter("ignore", MeshWarning)
     _STATE["overrides"] = overrides
     _STATE["mirrored"] = mirrored
+    _STATE["outliers"] = outliers
     for obj_id in OBJECTS:
         settings = SceneSettings(
             objects=(obj_id,), instances=(1, 1), primitives=(0, 0), occlusion="none",
@@ -65,7 +70,7 @@ def _init(seed: int, overrides: dict, mirrored: float) -> None:
 def _run(task: tuple[int, int, list[tuple[float, float]]]) -> list[Trial]:
     from cornet.eval.metrics import add_symmetric
     from cornet.pose import PoseSettings, estimate_poses
-    from cornet.pose.simulate import facing_corners, noisy_detections, outlier_detections
+    from cornet.pose.simulate import facing_corners, noisy_detections, object_box, outlier_detections
 
     obj_id, scene_index, levels = task
     maker, points, symmetries = _STATE[obj_id]
@@ -80,7 +85,10 @@ def _run(task: tuple[int, int, list[tuple[float, float]]]) -> list[Trial]:
         true = noisy_detections(
             corners, chosen, truth, camera, SPACING, rng, apex_sigma, arm_sigma, _STATE["mirrored"]
         )
-        detected = rng.permutation(np.concatenate([true, outlier_detections(camera, len(true), rng)]))
+        where, ratio = _STATE["outliers"]
+        region = object_box(model, truth, camera) if where == "object" else None
+        false = outlier_detections(camera, round(ratio * len(true)), rng, region=region)
+        detected = rng.permutation(np.concatenate([true, false]))
         start = time.perf_counter()
         settings = PoseSettings(spacing=SPACING, **_STATE["overrides"])
         results = estimate_poses(model, corners, detected, scene.rgb, camera, settings)
@@ -100,14 +108,15 @@ def run_trials(
     seed: int = 0,
     overrides: dict | None = None,
     mirrored: float = 0.0,
+    outliers: tuple[str, float] = ("image", 1.0),
 ) -> list[Trial]:
     tasks = [(obj_id, s, levels) for obj_id in OBJECTS for s in range(scenes)]
     overrides = overrides or {}
     if workers <= 1:
-        _init(seed, overrides, mirrored)
+        _init(seed, overrides, mirrored, outliers)
         return [t for task in tasks for t in _run(task)]
     context = multiprocessing.get_context("spawn")
-    with context.Pool(workers, initializer=_init, initargs=(seed, overrides, mirrored)) as pool:
+    with context.Pool(workers, initializer=_init, initargs=(seed, overrides, mirrored, outliers)) as pool:
         return [t for chunk in pool.imap(_run, tasks) for t in chunk]
 
 
@@ -141,6 +150,13 @@ def main() -> None:
         "--mirrored", type=float, default=0.0, help="share of detections in a mirrored order (default: %(default)s)"
     )
     parser.add_argument(
+        "--outliers", choices=("image", "object"), default="image",
+        help="where the false detections' apexes fall: anywhere in the image or within the object's box",
+    )  # fmt: skip
+    parser.add_argument(
+        "--outlier-ratio", type=float, default=1.0, help="false detections per true one (default: %(default)s)"
+    )
+    parser.add_argument(
         "--set", action="append", default=[], metavar="NAME=VALUE",
         help="a PoseSettings field to change, e.g. --set inlier_tolerance=0.35 (default: the search's defaults)",
     )  # fmt: skip
@@ -151,7 +167,9 @@ def main() -> None:
         name, _, value = item.partition("=")
         overrides[name] = ast.literal_eval(value)
     start = time.perf_counter()
-    trials = run_trials(args.scenes, levels, args.workers, args.seed, overrides, args.mirrored)
+    trials = run_trials(
+        args.scenes, levels, args.workers, args.seed, overrides, args.mirrored, (args.outliers, args.outlier_ratio)
+    )
     print(table(trials, levels))
     print(f"{len(trials)} searches in {time.perf_counter() - start:.0f} s")
 

@@ -11,9 +11,9 @@ from cornet.errors import CornetError
 from cornet.eval.metrics import add_symmetric
 from cornet.geometry import Camera, GeometryError, Pose, axis_angle_to_matrix, project, random_rotation, rotation_angle
 from cornet.pose import PoseSettings, estimate_poses
-from cornet.pose.ransac import refine_poses
+from cornet.pose.ransac import Matches, refine_poses
 from cornet.pose.score import score_poses
-from cornet.pose.simulate import facing_corners, noisy_detections, outlier_detections
+from cornet.pose.simulate import facing_corners, noisy_detections, object_box, outlier_detections
 from cornet.render import RenderObject, TexturedPlane, get_renderer
 from cornet.symmetry import find_symmetries
 from cornet.synth.textures import random_texture
@@ -97,6 +97,25 @@ def test_finds_the_pose_from_imprecise_detections_whose_arms_are_worse_than_thei
         assert results and _add(model, results[0].pose, pose) < 0.1 * model.diameter
 
 
+@pytest.mark.parametrize("obj_id", [8, 20])
+def test_precise_detections_are_found_among_ten_times_as_many_false_ones_on_the_object(tless_models, obj_id):
+    # A real detector's false detections crowd the object (five per true one on the
+    # single-object bench), where a wrong pose finds chance inliers among them and refining
+    # on them drags even an exact pose away. Over 4 scenes of each object the search before
+    # found 14 of 20 such scenes (these two objects: 3 of 8), it now finds 20.
+    model = tless_models[obj_id]
+    corners = extract_corners(model)
+    rng = np.random.default_rng(500 + obj_id)
+    for _ in range(2):
+        pose = _random_pose(rng)
+        image = _scene(model, pose, rng).rgb
+        true = _visible_detections(model, corners, pose, rng, noise=0.5, count=3)
+        false = outlier_detections(CAMERA, 30, rng, region=object_box(model, pose, CAMERA))
+        detected = rng.permutation(np.concatenate([true, false]))
+        results = estimate_poses(model, corners, detected, image, CAMERA, PoseSettings(spacing=SPACING))
+        assert results and _add(model, results[0].pose, pose) < 0.1 * model.diameter
+
+
 def test_detections_in_mirrored_orders_are_explained_when_the_search_tries_all_six(tless_models):
     # A detector unsure of a corner's handedness labels it in a mirrored order: the cyclic
     # relabellings cannot make a rotation of a CAD corner fit it, the mirrored ones can.
@@ -156,6 +175,13 @@ def test_two_instances_give_two_poses(tless_models):
     results = estimate_poses(model, corners, detected, image, CAMERA, PoseSettings(spacing=SPACING))
     found = [min(_add(model, r.pose, truth) for r in results[:2]) for truth in (left, right)]
     assert max(found) < 0.02 * model.diameter
+
+
+def test_support_counts_an_exact_match_fully_and_a_match_at_the_tolerance_not_at_all():
+    errors = np.array([[0.0, 0.15, 0.3, np.inf], [0.3, 0.3, 0.3, 0.3]])
+    matches = Matches(errors, np.zeros((2, 4), int), np.zeros((2, 4), int))
+    assert np.allclose(matches.support(0.3), [1.75, 0.0])
+    assert list(matches.inliers(0.3).sum(axis=1)) == [2, 0]
 
 
 def test_batched_refinement_converges_every_pose_and_ignores_points_of_weight_zero():

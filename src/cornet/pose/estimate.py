@@ -286,18 +286,20 @@ def estimate_poses(
         )
         R, t = _refine_hypotheses(hypotheses.take(keep[clusters]), rule, settings, model_points, corners, detected,
                                   camera)  # fmt: skip
-        rotations.append(R)
-        translations.append(t)
-        sources.append(keep[clusters])
+        # The starts stay candidates beside their refinements (as in LO-RANSAC): where false
+        # detections outnumber true ones, refining on all inliers can drag an exact pose away.
+        rotations += [R, hypotheses.R[keep[clusters]]]
+        translations += [t, hypotheses.t[keep[clusters]]]
+        sources += [keep[clusters], keep[clusters]]
     refined = hypotheses.take(np.concatenate(sources))
     refined = Hypotheses(np.concatenate(rotations), np.concatenate(translations), refined.corner, refined.detection,
                          refined.sigma)  # fmt: skip
     final_rule = rules[-1]
-    (refined_matches,) = match_detections(
-        refined, model_points, corners.outward, detected, camera, [final_rule], settings.orders
-    )
+    rule_matches = match_detections(refined, model_points, corners.outward, detected, camera, rules, settings.orders)
+    refined_matches = rule_matches[-1]
     refined_inliers = refined_matches.inliers(final_rule.tolerance)
     refined_counts = refined_inliers.sum(axis=1)
+    support = np.stack([matches.support(rule.tolerance) for rule, matches in zip(rules, rule_matches, strict=True)])
     # Drop poses behind the camera or whose model centre projects outside the image.
     lo, hi = model.bounding_box
     centres = refined.R @ ((lo + hi) / 2) + refined.t
@@ -307,10 +309,13 @@ def estimate_poses(
     valid = (centres[:, 2] > diameter) & (u >= 0) & (u < camera.width) & (v >= 0) & (v < camera.height)
     valid &= refined_counts >= settings.min_inliers
     candidates = np.flatnonzero(valid)
+    # Each rule nominates its best poses in turn: where false detections crowd the object, the
+    # apex-led rule finds many chance inliers for wrong poses, the 7-point rule far fewer.
+    rank = np.argsort(np.argsort(-support[:, candidates], axis=1, kind="stable"), axis=1, kind="stable")
     # Refinement brings many hypotheses to one pose: score each pose once, so that the budget
     # reaches the poses of other instances, which explain fewer corners.
     candidates = candidates[
-        cluster_poses(refined.R[candidates], refined.t[candidates], refined_counts[candidates].astype(float),
+        cluster_poses(refined.R[candidates], refined.t[candidates], -rank.min(axis=0).astype(float),
                       np.radians(settings.cluster_angle_deg), settings.cluster_distance * diameter)
     ]  # fmt: skip
     # With one inlier at most, nothing but the image can tell the poses apart: score more.
@@ -329,10 +334,12 @@ def estimate_poses(
     scores, masks, windows = score_poses(
         scoring_model, poses, image, camera, settings.score_crop, settings.orientation_score, gradient
     )
-    # Rank by the image score, discounted for poses that explain fewer corners than the best:
-    # between an object's pose and a near-symmetric one, the image barely differs.
-    support = np.sqrt(refined_counts[candidates] / max(1, refined_counts[candidates].max()))
-    ranking = scores * support
+    # Rank by the image score, discounted for poses that explain fewer corners than the best
+    # (by the rule kindest to them): between an object's pose and a near-symmetric one, the
+    # image barely differs.
+    shares = support[:, candidates] / np.maximum(support[:, candidates].max(axis=1, keepdims=True), 1e-12)
+    discount = np.sqrt(shares.max(axis=0))
+    ranking = scores * discount
     times.scoring += time.perf_counter() - start
 
     start = time.perf_counter()
@@ -362,7 +369,7 @@ def estimate_poses(
                 settings.orientation_score, gradient,
             )  # fmt: skip
             full_masks[moved] = masks_in_image(moved_masks, moved_windows, camera)
-        ranking = scores * support
+        ranking = scores * discount
     times.image_refinement += time.perf_counter() - start
 
     start = time.perf_counter()

@@ -126,6 +126,11 @@ class Matches:
         """(H, D) bool: detection explained by the pose."""
         return self.error < tolerance
 
+    def support(self, tolerance: float) -> np.ndarray:
+        """(H,) inliers weighed by how well they fit, Σ max(0, 1 − (error / tolerance)²) (MSAC's
+        truncated quadratic, turned into a score): chance matches near the tolerance count little."""
+        return np.clip(1.0 - (self.error / tolerance) ** 2, 0.0, None).sum(axis=1)
+
 
 @dataclass(frozen=True)
 class MatchRule:

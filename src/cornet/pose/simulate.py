@@ -6,8 +6,9 @@ Gaussian noise (σ for the apex, another σ for the six other points), in one of
 cyclic orderings chosen at random, as a detector that cannot tell them apart would give;
 optionally a share of them in a mirrored ordering, as a detector unsure of a corner's
 handedness gives (24% of the shipped detector's).
-Outliers are detections where there is no corner: an apex anywhere in the image and arms
-in random directions.
+Outliers are detections where there is no corner: an apex anywhere in the image (or, as
+most of a real detector's false detections are, on the object: its box) and arms in random
+directions.
 """
 
 from __future__ import annotations
@@ -16,6 +17,7 @@ import numpy as np
 
 from cornet.corners import MIRRORED, PERMUTATIONS, Corners
 from cornet.geometry import Camera, Pose, project
+from cornet.mesh import CadModel
 
 
 def facing_corners(corners: Corners, pose: Pose, cosine: float = 0.2) -> np.ndarray:
@@ -48,9 +50,25 @@ def noisy_detections(
     return np.stack([d[order] for d, order in zip(points, orders, strict=True)])
 
 
-def outlier_detections(camera: Camera, count: int, rng: np.random.Generator, spread: float = 25.0) -> np.ndarray:
-    """(count, 7, 2) detections of no corner: apexes uniform over the image (40 px margin),
-    the other points scattered around them by ``spread`` px."""
+def outlier_detections(
+    camera: Camera,
+    count: int,
+    rng: np.random.Generator,
+    spread: float = 25.0,
+    region: tuple[float, float, float, float] | None = None,
+) -> np.ndarray:
+    """(count, 7, 2) detections of no corner: apexes uniform over ``region`` ([x0, y0, x1, y1]
+    pixels; default the image less a 40 px margin), the other points scattered around them by
+    ``spread`` px."""
     margin = 40.0
-    apex = rng.uniform([margin, margin], [camera.width - margin, camera.height - margin], (count, 1, 2))
+    x0, y0, x1, y1 = region if region is not None else (margin, margin, camera.width - margin, camera.height - margin)
+    apex = rng.uniform([x0, y0], [x1, y1], (count, 1, 2))
     return apex + rng.normal(0.0, spread, (count, 7, 2))
+
+
+def object_box(model: CadModel, pose: Pose, camera: Camera) -> tuple[float, float, float, float]:
+    """[x0, y0, x1, y1] pixels around the projection of the model's bounding box, within the image."""
+    uv = project(model.bbox_corners(), pose, camera)
+    lo = np.clip(uv.min(axis=0), 0, [camera.width - 1, camera.height - 1])
+    hi = np.clip(uv.max(axis=0), lo + 1, [camera.width, camera.height])
+    return float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1])

@@ -1,0 +1,137 @@
+"""Which part of the detector's error loses the pose: its detections, part-corrected by the truth.
+
+    python bench/detection_oracle.py [--scenes 8] [--workers 2] [--checkpoint PT]
+
+The scenes of bench/single_object.py (each unseen T-LESS object alone on a textured plane).
+The shipped detector runs once per scene; a detection is *true* when its apex lies within
+8 px of a labelled positive's (one detection per positive, nearest first), *false*
+otherwise. The pose search then runs on these variants of the same detections:
+
+- as detected;
+- true only: the false detections removed;
+- true apex: true only, each moved so its apex is the labelled one (its arms kept);
+- true arms: true only, each given the labelled arms about its own apex;
+- exact: true only, each replaced by its label (in the cyclic order nearest the detection);
+- exact among false: the true ones replaced by their labels, the false ones kept.
+
+Prints the share found (best-ranked pose within 10% of the diameter, ADD up to the
+symmetries) per object and variant.
+"""
+
+from __future__ import annotations
+
+import argparse
+import multiprocessing
+import warnings
+
+import numpy as np
+
+OBJECTS = (7, 8, 20, 26, 29)
+APEX_RADIUS_PX = 8.0
+VARIANTS = ("as detected", "true only", "true apex", "true arms", "exact", "exact among false")
+
+_STATE: dict = {}
+
+
+def _init(checkpoint: str | None) -> None:
+    import torch
+
+    from cornet.detector.infer import Detector
+    from cornet.mesh import MeshWarning
+
+    warnings.simplefilter("ignore", MeshWarning)
+    torch.set_num_threads(1)
+    _STATE["detector"] = Detector(checkpoint, score_threshold=0.3)
+
+
+def match_to_labels(detected: np.ndarray, labelled: np.ndarray) -> np.ndarray:
+    """(D,) index of the labelled corner (N, 7, 2) each detection (D, 7, 2) is true for, or -1."""
+    label_of = np.full(len(detected), -1)
+    for i, truth in enumerate(labelled):
+        if len(detected) == 0:
+            break
+        distance = np.linalg.norm(detected[:, 0] - truth[0], axis=1)
+        distance[label_of >= 0] = np.inf
+        nearest = int(np.argmin(distance))
+        if distance[nearest] < APEX_RADIUS_PX:
+            label_of[nearest] = i
+    return label_of
+
+
+def variants(detected: np.ndarray, labelled: np.ndarray) -> dict[str, np.ndarray]:
+    """The detections (D, 7, 2) of each variant, given the scene's labelled positives (N, 7, 2)."""
+    from cornet.corners import PERMUTATIONS
+
+    label_of = match_to_labels(detected, labelled)
+    true = np.flatnonzero(label_of >= 0)
+
+    def label_near(d: int) -> np.ndarray:
+        options = labelled[label_of[d]][np.stack(PERMUTATIONS)]  # (3, 7, 2)
+        return options[np.argmin(np.linalg.norm(options - detected[d], axis=2).sum(axis=1))]
+
+    exact = np.array([label_near(d) for d in true]).reshape(-1, 7, 2)
+    found = detected[true]
+    among_false = detected.copy()
+    among_false[true] = exact
+    return {
+        "as detected": detected,
+        "true only": found,
+        "true apex": found - found[:, :1] + exact[:, :1],
+        "true arms": exact - exact[:, :1] + found[:, :1],
+        "exact": exact,
+        "exact among false": among_false,
+    }
+
+
+def _run(task: tuple[int, int]) -> tuple[int, dict[str, bool], int, int]:
+    from cornet.assets import TLESS_MODELS
+    from cornet.detector.infer import Detections
+    from cornet.eval.metrics import add_symmetric
+    from cornet.pipeline import Target, run_image
+    from cornet.pose import PoseSettings
+    from cornet.symmetry import find_symmetries
+    from cornet.synth.dataset import SceneMaker, SynthJob
+    from cornet.synth.protocol import single_object_settings
+
+    obj_id, seed = task
+    detector = _STATE["detector"]
+    maker = SceneMaker(SynthJob(single_object_settings(obj_id, label_corners=True), images=1, seed=seed), TLESS_MODELS)
+    scene = maker.make(0, 0)
+    model, truth, labels = maker.models[obj_id], scene.spec.objects[0].pose, scene.labels[0]
+    target = Target(obj_id, model, maker.corners[obj_id])
+    points, symmetries = model.sample_points(1000, seed=0), find_symmetries(model).discrete
+    detected = detector.detect(scene.rgb).points
+    positives = labels.points[labels.positive]
+    settings = PoseSettings.for_detector(detector)
+    found = {}
+    for name, chosen in variants(detected, positives).items():
+        detections = Detections(np.zeros((len(chosen), 4)), np.ones(len(chosen)), chosen)
+        result = run_image(scene.rgb, scene.spec.camera, [target], detections=detections, settings=settings)
+        best = result.poses[obj_id][:1]
+        found[name] = bool(best) and (
+            add_symmetric(best[0].pose.R, best[0].pose.t, truth.R, truth.t, points, symmetries) < 0.1 * model.diameter
+        )
+    return obj_id, found, int((match_to_labels(detected, positives) >= 0).sum()), len(detected)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--scenes", type=int, default=8, help="scenes per object (default: %(default)s)")
+    parser.add_argument("--workers", type=int, default=2, help="processes (default: %(default)s)")
+    parser.add_argument("--checkpoint", help="detector checkpoint (default: the shipped one)")
+    args = parser.parse_args()
+    tasks = [(obj_id, seed) for obj_id in OBJECTS for seed in range(args.scenes)]
+    with multiprocessing.get_context("spawn").Pool(args.workers, _init, (args.checkpoint,)) as pool:
+        rows = list(pool.imap(_run, tasks))
+    print("| variant | " + " | ".join(f"T-LESS {o}" for o in OBJECTS) + " | all |")
+    print("|---|" + "---|" * (len(OBJECTS) + 1))
+    for name in VARIANTS:
+        cells = [np.mean([found[name] for o, found, _, _ in rows if o == obj_id]) for obj_id in OBJECTS]
+        overall = np.mean([found[name] for _, found, _, _ in rows])
+        print(f"| {name} | " + " | ".join(f"{c:.0%}" for c in cells) + f" | {overall:.0%} |")
+    true, total = sum(r[2] for r in rows), sum(r[3] for r in rows)
+    print(f"{total} detections, {true} true ({true / max(total, 1):.0%}), over {len(rows)} scenes")
+
+
+if __name__ == "__main__":
+    main()
