@@ -18,12 +18,14 @@ from cornet.data.corner_dataset import CornerTrainingSet, collate, crop_corners,
 from cornet.detector.checkpoint import CheckpointError, load_model, read_checkpoint, save_checkpoint
 from cornet.detector.model import (
     DetectorConfig,
+    FramePointHead,
     HeatmapPointHead,
     build_model,
     control_point_loss,
     decode_points,
     encode_points,
     grow_boxes,
+    rotation_from_6d,
 )
 from cornet.detector.train import _initialise_from, evaluate
 from cornet.synth.dataset import SynthJob, synthesize
@@ -55,7 +57,7 @@ def test_control_point_codes_decode_to_the_same_image_points():
     assert torch.allclose(encode_points(corners, boxes).abs(), torch.full((20, 7, 2), 0.5, dtype=torch.float64))
 
 
-@pytest.mark.parametrize("point_head", ["fc", "heatmap"])
+@pytest.mark.parametrize("point_head", ["fc", "heatmap", "frame"])
 def test_losses_are_finite_and_fall_when_overfitting_one_image(tiny_dataset, point_head):
     torch.manual_seed(0)
     samples, _ = read_corner_samples(tiny_dataset)
@@ -96,6 +98,23 @@ def test_the_point_loss_forgives_mirrored_orders_only_when_told_to():
     assert float(control_point_loss(mirrored, truth, LABEL_ORDERS["any"])) == pytest.approx(0.0)
     assert float(control_point_loss(mirrored, truth, LABEL_ORDERS["cyclic"])) > 0.05
     assert float(control_point_loss(truth[:, list(PERMUTATIONS[1])], truth)) == pytest.approx(0.0)
+
+
+def test_frame_head_outputs_an_image_of_some_corner_whatever_its_features():
+    torch.manual_seed(0)
+    head = FramePointHead(in_features=8 * 49, hidden=16)
+    torch.nn.init.normal_(head.fc2.weight, std=1.0)  # far from its start: any output at all
+    codes = head(torch.randn(64, 8, 7, 7))
+    apex, plus, minus = codes[:, :1], codes[:, 1:4], codes[:, 4:]
+    assert torch.allclose(plus - apex, apex - minus, atol=1e-6)  # each axis both ways about the apex
+    # Arms (3 × 2 per RoI) are the (x, y) rows of a rotation, scaled per image axis: their
+    # columns are orthogonal, which 6 free points almost never are.
+    arms = plus - apex
+    gram = arms.transpose(1, 2) @ arms  # (N, 2, 2)
+    assert gram[:, 0, 1].abs().max() < 1e-5 * gram.diagonal(dim1=1, dim2=2).max()
+    R = rotation_from_6d(torch.randn(16, 6))
+    assert torch.allclose(R.transpose(1, 2) @ R, torch.eye(3).expand(16, 3, 3), atol=1e-5)
+    assert torch.allclose(torch.linalg.det(R), torch.ones(16), atol=1e-5)
 
 
 def test_heatmap_head_puts_each_point_at_the_peak_of_its_map_within_the_grown_box():

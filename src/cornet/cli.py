@@ -355,8 +355,9 @@ def _add_train(sub) -> None:
     p.add_argument(
         "--point-head",
         default="fc",
-        choices=["fc", "heatmap"],
-        help="control-point branch: fc (the paper's perceptron) or heatmap (soft-argmax maps) (default: %(default)s)",
+        choices=["fc", "heatmap", "frame"],
+        help="control-point branch: fc (the paper's perceptron), heatmap (soft-argmax maps) or frame (the "
+        "perceptron predicting apex, 3D rotation and scale: a corner by construction) (default: %(default)s)",
     )
     p.add_argument(
         "--point-rois",

@@ -10,6 +10,13 @@ its box: ``((x - x0) / w - 0.5, (y - y0) / h - 0.5)``. Two branches (``point_hea
   Convolutions keep the spatial layout a perceptron must learn to undo. Its features are
   pooled over the box grown 1.5 times about its centre, since a soft-argmax cannot reach
   outside its map and a proposal box may cut off an arm's end.
+- ``"frame"``, a corner by construction: the perceptron of ``"fc"`` predicts the apex, a 3D
+  rotation of the corner's frame (the 6D representation of Zhou et al., 2019) and a scale
+  per image axis; the 7 points are the apex ± the scaled projections of the frame's three
+  axes (a weak-perspective view, which holds to about 3% for 20 mm arms at 0.6 m). Its arms
+  can never point "somewhere else entirely": every output is some corner's image. The scale
+  is per axis because the codes are relative to a box of any aspect, which stretches x and y
+  apart; a stretched orthographic view is still one.
 
 Either branch is trained on positive RoIs (those matched to a corner) with a
 smooth-L1 loss (β = 0.05) rather than a squared one: early in training many positives
@@ -63,14 +70,14 @@ class DetectorConfig:
     # and every positive RoI also trains the control-point branch.
     roi_batch_per_image: int = 256
     roi_positive_fraction: float = 0.5
-    point_head: str = "fc"  # or "heatmap"
+    point_head: str = "fc"  # or "heatmap", "frame"
     # Positive RoIs per image that train the control-point branch (drawn at random): many
     # cover the same corner, and the heatmap branch costs ~35 M multiply-adds per RoI.
     point_rois_per_image: int = 256
     label_orders: str = "cyclic"  # or "any": see cornet.corners.LABEL_ORDERS
 
 
-POINT_HEADS = ("fc", "heatmap")
+POINT_HEADS = ("fc", "heatmap", "frame")
 
 
 def encode_points(points: torch.Tensor, boxes: torch.Tensor) -> torch.Tensor:
@@ -125,6 +132,43 @@ class ControlPointHead(nn.Module):
     def forward(self, features: torch.Tensor) -> torch.Tensor:
         hidden = F.relu(self.fc1(features.flatten(1)))
         return self.fc2(hidden).view(-1, NUM_POINTS, 2)
+
+
+def rotation_from_6d(six: torch.Tensor) -> torch.Tensor:
+    """Rotations (N, 3, 3) whose first two columns are the Gram–Schmidt orthonormalisation of
+    the two 3-vectors in ``six`` (N, 6) (Zhou et al., 2019: continuous, unlike quaternions)."""
+    first = F.normalize(six[:, :3], dim=1)
+    second = six[:, 3:]
+    second = F.normalize(second - (first * second).sum(dim=1, keepdim=True) * first, dim=1)
+    return torch.stack([first, second, torch.cross(first, second, dim=1)], dim=2)
+
+
+class FramePointHead(ControlPointHead):
+    """The perceptron of :class:`ControlPointHead` predicting a corner instead of 7 free
+    points: pooled RoI features (N, C, 7, 7) → codes (N, 7, 2) = apex, apex + D a_k, apex − D a_k,
+    with a_k the (x, y) of the k-th column of a rotation and D = diag(exp(log scales))."""
+
+    # It starts as a cube's corner seen along its diagonal (all three arms equally long, 120°
+    # apart) with arms about a third of the box (boxes hold the 7 points plus a margin).
+    initial_scale = 0.4
+
+    def __init__(self, in_features: int, hidden: int) -> None:
+        nn.Module.__init__(self)
+        self.fc1 = nn.Linear(in_features, hidden)
+        self.fc2 = nn.Linear(hidden, 2 + 6 + 2)  # apex, rotation (6D), log scale of x and y
+        nn.init.normal_(self.fc2.weight, std=0.001)
+        with torch.no_grad():
+            self.fc2.bias.zero_()
+            diagonal_view = [2**-0.5, 6**-0.5, 3**-0.5, -(2**-0.5), 6**-0.5, 3**-0.5]
+            self.fc2.bias[2:8] = torch.tensor(diagonal_view)
+            self.fc2.bias[8:] = float(np.log(self.initial_scale))
+
+    def forward(self, features: torch.Tensor) -> torch.Tensor:
+        out = self.fc2(F.relu(self.fc1(features.flatten(1))))
+        apex = out[:, None, :2]  # (N, 1, 2)
+        axes = rotation_from_6d(out[:, 2:8])[:, :2, :].transpose(1, 2)  # (N, 3, 2): (x, y) of a1, a2, a3
+        arms = axes * out[:, None, 8:].exp()
+        return torch.cat([apex, apex + arms, apex - arms], dim=1)
 
 
 class HeatmapPointHead(nn.Module):
@@ -264,6 +308,8 @@ def build_model(config: DetectorConfig = DetectorConfig(), pretrained_backbone: 
         pool, point_head = 7, ControlPointHead(config.fpn_channels * 49, config.point_hidden)
     elif config.point_head == "heatmap":
         pool, point_head = 14, HeatmapPointHead(config.fpn_channels)
+    elif config.point_head == "frame":
+        pool, point_head = 7, FramePointHead(config.fpn_channels * 49, config.point_hidden)
     else:
         raise ValueError(f"point_head must be one of {POINT_HEADS}, got {config.point_head!r}")
     if config.label_orders not in LABEL_ORDERS:
