@@ -64,6 +64,21 @@ def _random_pose(rng) -> Pose:
     return Pose(random_rotation(rng), np.array([rng.uniform(-60, 60), rng.uniform(-40, 40), rng.uniform(650, 850)]))
 
 
+def _best_pose_errors(model, rng, scenes: int, detections) -> list[float]:
+    """ADD (× diameter; inf where nothing was found) of the best-ranked pose in ``scenes``
+    textured scenes of ``model`` at random poses, from ``detections(model, corners, pose, rng)``
+    (D, 7, 2) shuffled."""
+    corners = extract_corners(model)
+    errors = []
+    for _ in range(scenes):
+        pose = _random_pose(rng)
+        image = _scene(model, pose, rng).rgb
+        detected = rng.permutation(detections(model, corners, pose, rng))
+        results = estimate_poses(model, corners, detected, image, CAMERA, PoseSettings(spacing=SPACING))
+        errors.append(_add(model, results[0].pose, pose) / model.diameter if results else np.inf)
+    return errors
+
+
 @pytest.mark.parametrize("obj_id", [7, 8, 20, 26, 29])
 def test_recovers_the_pose_from_noisy_shuffled_detections_half_of_them_outliers(tless_models, obj_id):
     model = tless_models[obj_id]
@@ -85,35 +100,26 @@ def test_recovers_the_pose_from_noisy_shuffled_detections_half_of_them_outliers(
 def test_finds_the_pose_from_imprecise_detections_whose_arms_are_worse_than_their_apexes(tless_models, obj_id):
     # Apexes to 3 px, arms to 8 px (σ), as many outliers: the 7-point rule alone found 63% of
     # such scenes of the five unseen objects; the apex-led pool and the image refinement lift it.
-    model = tless_models[obj_id]
-    corners = extract_corners(model)
-    rng = np.random.default_rng(100 + obj_id)
-    for _ in range(2):
-        pose = _random_pose(rng)
-        image = _scene(model, pose, rng).rgb
+    def detections(model, corners, pose, rng):
         true = _visible_detections(model, corners, pose, rng, noise=3.0, count=12, arm_noise=8.0)
-        detected = rng.permutation(np.concatenate([true, _outliers(rng, len(true))]))
-        results = estimate_poses(model, corners, detected, image, CAMERA, PoseSettings(spacing=SPACING))
-        assert results and _add(model, results[0].pose, pose) < 0.1 * model.diameter
+        return np.concatenate([true, _outliers(rng, len(true))])
+
+    errors = _best_pose_errors(tless_models[obj_id], np.random.default_rng(100 + obj_id), 2, detections)
+    assert max(errors) < 0.1
 
 
 @pytest.mark.parametrize("obj_id", [8, 20])
 def test_precise_detections_are_found_among_ten_times_as_many_false_ones_on_the_object(tless_models, obj_id):
-    # A real detector's false detections crowd the object (five per true one on the
+    # A real detector's false detections crowd the object (six in seven detections on the
     # single-object bench), where a wrong pose finds chance inliers among them and refining
-    # on them drags even an exact pose away. Over 4 scenes of each object the search before
-    # found 14 of 20 such scenes (these two objects: 3 of 8), it now finds 20.
-    model = tless_models[obj_id]
-    corners = extract_corners(model)
-    rng = np.random.default_rng(500 + obj_id)
-    for _ in range(2):
-        pose = _random_pose(rng)
-        image = _scene(model, pose, rng).rgb
+    # on them drags even an exact pose away. Over 4 scenes of each of the five unseen objects
+    # the search before found 14 of 20 such scenes (these two objects: 2 of 8), it now finds 20.
+    def detections(model, corners, pose, rng):
         true = _visible_detections(model, corners, pose, rng, noise=0.5, count=3)
-        false = outlier_detections(CAMERA, 30, rng, region=object_box(model, pose, CAMERA))
-        detected = rng.permutation(np.concatenate([true, false]))
-        results = estimate_poses(model, corners, detected, image, CAMERA, PoseSettings(spacing=SPACING))
-        assert results and _add(model, results[0].pose, pose) < 0.1 * model.diameter
+        return np.concatenate([true, outlier_detections(CAMERA, 30, rng, region=object_box(model, pose, CAMERA))])
+
+    errors = _best_pose_errors(tless_models[obj_id], np.random.default_rng(500 + obj_id), 2, detections)
+    assert max(errors) < 0.1
 
 
 def test_detections_in_mirrored_orders_are_explained_when_the_search_tries_all_six(tless_models):
