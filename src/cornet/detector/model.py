@@ -143,17 +143,19 @@ def rotation_from_6d(six: torch.Tensor) -> torch.Tensor:
     return torch.stack([first, second, torch.cross(first, second, dim=1)], dim=2)
 
 
-class FramePointHead(ControlPointHead):
-    """The perceptron of :class:`ControlPointHead` predicting a corner instead of 7 free
-    points: pooled RoI features (N, C, 7, 7) → codes (N, 7, 2) = apex, apex + D a_k, apex − D a_k,
-    with a_k the (x, y) of the k-th column of a rotation and D = diag(exp(log scales))."""
+class FramePointHead(nn.Module):
+    """The perceptron of :class:`ControlPointHead` (the same layers, so it starts from its
+    first layer's weights) predicting a corner instead of 7 free points: pooled RoI features
+    (N, C, 7, 7) → codes (N, 7, 2) = apex, apex + D a_k, apex − D a_k, with a_k the (x, y) of
+    the k-th column of a rotation and D = diag(exp(log scales))."""
 
+    pool_scale = 1.0  # features pooled over the box itself
     # It starts as a cube's corner seen along its diagonal (all three arms equally long, 120°
     # apart) with arms about a third of the box (boxes hold the 7 points plus a margin).
     initial_scale = 0.4
 
     def __init__(self, in_features: int, hidden: int) -> None:
-        nn.Module.__init__(self)
+        super().__init__()
         self.fc1 = nn.Linear(in_features, hidden)
         self.fc2 = nn.Linear(hidden, 2 + 6 + 2)  # apex, rotation (6D), log scale of x and y
         nn.init.normal_(self.fc2.weight, std=0.001)
