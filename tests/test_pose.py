@@ -155,6 +155,18 @@ def test_a_single_visible_corner_still_gives_a_pose_near_the_truth(tless_models)
     assert _add(model, results[0].pose, pose) < 0.1 * model.diameter
 
 
+def test_a_rough_corner_beside_a_false_one_is_found_once_enough_poses_are_refined_against_the_image(tless_models):
+    # A corner with arms 8 px off gives a pose some 20° off, which ranks below poses of wrong
+    # corners until the image has refined it: refining the three best, as where more corners
+    # agree, ends 34% of the diameter off in this scene.
+    def detections(model, corners, pose, rng):
+        true = _visible_detections(model, corners, pose, rng, noise=3.0, count=1, arm_noise=8.0)
+        return np.concatenate([true, _outliers(rng, 1)])
+
+    errors = _best_pose_errors(tless_models[20], np.random.default_rng(7), 1, detections)
+    assert errors[0] < 0.1
+
+
 def test_score_ranks_the_true_pose_above_perturbed_ones(tless_models):
     model = tless_models[8]
     rng = np.random.default_rng(2)
