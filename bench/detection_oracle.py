@@ -58,11 +58,11 @@ def match_to_labels(detected: np.ndarray, labelled: np.ndarray) -> np.ndarray:
     return label_of
 
 
-def variants(detected: np.ndarray, labelled: np.ndarray) -> dict[str, np.ndarray]:
-    """The detections (D, 7, 2) of each variant, given the scene's labelled positives (N, 7, 2)."""
+def variants(detected: np.ndarray, labelled: np.ndarray, label_of: np.ndarray) -> dict[str, np.ndarray]:
+    """The detections (D, 7, 2) of each variant, given the scene's labelled positives (N, 7, 2)
+    and the label each detection is true for (``match_to_labels``)."""
     from cornet.corners import PERMUTATIONS
 
-    label_of = match_to_labels(detected, labelled)
     true = np.flatnonzero(label_of >= 0)
 
     def label_near(d: int) -> np.ndarray:
@@ -103,15 +103,16 @@ def _run(task: tuple[int, int]) -> tuple[int, dict[str, bool], int, int]:
     detected = detector.detect(scene.rgb).points
     positives = labels.points[labels.positive]
     settings = PoseSettings.for_detector(detector)
+    label_of = match_to_labels(detected, positives)
     found = {}
-    for name, chosen in variants(detected, positives).items():
+    for name, chosen in variants(detected, positives, label_of).items():
         detections = Detections(np.zeros((len(chosen), 4)), np.ones(len(chosen)), chosen)
         result = run_image(scene.rgb, scene.spec.camera, [target], detections=detections, settings=settings)
         best = result.poses[obj_id][:1]
         found[name] = bool(best) and (
             add_symmetric(best[0].pose.R, best[0].pose.t, truth.R, truth.t, points, symmetries) < 0.1 * model.diameter
         )
-    return obj_id, found, int((match_to_labels(detected, positives) >= 0).sum()), len(detected)
+    return obj_id, found, int((label_of >= 0).sum()), len(detected)
 
 
 def main() -> None:
