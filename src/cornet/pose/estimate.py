@@ -65,7 +65,10 @@ class PoseSettings:
     arm_factor: float | None = 0.5
     apex_tolerance: float = 0.4
     apex_refine_weight: float = 3.0  # the apex's weight in the refinement of that pool
-    refine_schedule: tuple[float, ...] = (3.0, 2.0, 1.5, 1.0)  # inlier tolerance factors of the refinement rounds
+    # Inlier tolerance factors of the refinement rounds. Two rounds, (3.0, 1.0), halve the
+    # refinement's time (bench/pose.py) but find 68 / 44% at noise (4, 14) / (6, 20) px
+    # (bench/pose_noise.py) against 74 / 56%.
+    refine_schedule: tuple[float, ...] = (3.0, 2.0, 1.5, 1.0)
     min_inliers: int = 1
     cluster_angle_deg: float = 10.0
     cluster_distance: float = 0.05  # × diameter
