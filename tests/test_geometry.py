@@ -14,8 +14,10 @@ from cornet.geometry import (
     look_at,
     nearest_rotation,
     project,
+    project_posed,
     random_rotation,
     rotation_angle,
+    twist_jacobian,
 )
 
 K = np.array([[1075.65, 0.0, 360.0], [0.0, 1073.9, 270.0], [0.0, 0.0, 1.0]])
@@ -29,6 +31,38 @@ def test_projection_matches_opencv():
     rvec, _ = cv2.Rodrigues(pose.R)
     theirs, _ = cv2.projectPoints(points, rvec, pose.t, K, None)
     assert np.allclose(ours, theirs.reshape(-1, 2), atol=1e-9)
+
+
+def test_projection_of_many_poses_at_once_matches_one_by_one():
+    rng = np.random.default_rng(2)
+    poses = [Pose(random_rotation(rng), rng.uniform([-50, -50, 500], [50, 50, 900])) for _ in range(4)]
+    points = rng.uniform(-50, 50, (4, 9, 3))
+    skewed = K.copy()
+    skewed[0, 1] = 3.0
+    pixels, cam = project_posed(np.stack([p.R for p in poses]), np.stack([p.t for p in poses]), points, skewed)
+    for k, pose in enumerate(poses):
+        assert np.allclose(pixels[k], project(points[k], pose, Camera(skewed, 720, 540)), atol=1e-9)
+        assert np.allclose(cam[k], pose.apply(points[k]))
+
+
+def test_twist_jacobian_matches_finite_differences():
+    rng = np.random.default_rng(3)
+    skewed = K.copy()
+    skewed[0, 1] = 3.0
+    cam = rng.uniform([-80, -60, 500], [80, 60, 800], (1, 5, 3))
+    centre = cam[0].mean(axis=0)
+    J = twist_jacobian(cam, cam - centre, skewed)[0]  # (6, 2, M)
+
+    def pixels(twist: np.ndarray) -> np.ndarray:  # p ← exp(ω)(p − c) + c + v
+        turned = (cam[0] - centre) @ cv2.Rodrigues(twist[:3])[0].T + centre + twist[3:]
+        return project_posed(np.eye(3)[None], np.zeros((1, 3)), turned[None], skewed)[0][0]
+
+    step = 1e-6
+    for k in range(6):
+        delta = np.zeros(6)
+        delta[k] = step
+        numeric = (pixels(delta) - pixels(-delta)) / (2 * step)  # (M, 2)
+        assert np.allclose(J[k].T, numeric, rtol=1e-5, atol=1e-4), k
 
 
 def test_pose_inverse_and_compose():

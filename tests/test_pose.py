@@ -6,12 +6,12 @@ import numpy as np
 import pytest
 from conftest import cylinder
 
-from cornet.corners import extract_corners
+from cornet.corners import PERMUTATIONS, extract_corners
 from cornet.errors import CornetError
 from cornet.eval.metrics import add_symmetric
 from cornet.geometry import Camera, GeometryError, Pose, axis_angle_to_matrix, project, random_rotation, rotation_angle
 from cornet.pose import PoseSettings, estimate_poses
-from cornet.pose.ransac import Matches, refine_poses
+from cornet.pose.ransac import Hypotheses, Matches, MatchRule, match_detections, point_weights, refine_poses
 from cornet.pose.score import score_poses
 from cornet.pose.simulate import facing_corners, noisy_detections, object_box, outlier_detections
 from cornet.render import RenderObject, TexturedPlane, get_renderer
@@ -200,6 +200,34 @@ def test_support_counts_an_exact_match_fully_and_a_match_at_the_tolerance_not_at
     matches = Matches(errors, np.zeros((2, 4), int), np.zeros((2, 4), int))
     assert np.allclose(matches.support(0.3), [1.75, 0.0])
     assert list(matches.inliers(0.3).sum(axis=1)) == [2, 0]
+
+
+def test_matching_finds_for_every_pose_and_detection_the_best_corner_a_full_comparison_finds(tless_models):
+    model = tless_models[26]
+    corners = extract_corners(model)
+    rng = np.random.default_rng(8)
+    poses = [_random_pose(rng) for _ in range(3)]
+    detected = np.concatenate([_visible_detections(model, corners, poses[0], rng, 2.0, 6, 6.0), _outliers(rng, 6)])
+    hypotheses = Hypotheses(np.stack([p.R for p in poses]), np.stack([p.t for p in poses]), np.zeros(3, int),
+                            np.zeros(3, int), np.zeros(3, int))  # fmt: skip
+    model_points = corners.control_points(SPACING)
+    rules = [MatchRule(0.3, 3.0), MatchRule(0.4, 3.0, 0.5)]
+    found = match_detections(hypotheses, model_points, corners.outward, detected, CAMERA, rules)
+    size = np.maximum(np.linalg.norm(detected[:, 1:] - detected[:, :1], axis=2).mean(axis=1), 1.0)
+    orders = np.stack(PERMUTATIONS)
+    for h, pose in enumerate(poses):
+        facing = facing_corners(corners, pose, cosine=0.0)
+        projected = project(model_points[facing], pose, CAMERA)  # (F, 7, 2)
+        for d in range(len(detected)):
+            distances = np.linalg.norm(detected[d][orders][None] - projected[:, None], axis=3)  # (F, O, 7)
+            apex = distances[:, 0, 0]
+            seven = (distances @ point_weights(3.0)).min(axis=1)
+            arms = np.maximum(apex, 0.5 * distances[:, :, 1:].mean(axis=2).min(axis=1))
+            for rule, matches, error in zip(rules, found, (seven, arms), strict=True):
+                error = np.where(apex < rule.reach * size[d], error / size[d], np.inf)
+                assert np.isclose(matches.error[h, d], error.min(), rtol=1e-5)
+                if np.isfinite(error.min()):
+                    assert matches.corner[h, d] == facing[np.argmin(error)]
 
 
 def test_batched_refinement_converges_every_pose_and_ignores_points_of_weight_zero():

@@ -190,6 +190,55 @@ def project(points_model: np.ndarray, pose: Pose, camera: Camera) -> np.ndarray:
     return project_points(pose.apply(points_model), camera.K)
 
 
+def project_posed(R: np.ndarray, t: np.ndarray, X: np.ndarray, K: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Many poses at once, each with its own points.
+
+    Args:
+        R: (N, 3, 3); t: (N, 3), model to camera.
+        X: (N, M, 3) model points.
+        K: (3, 3) intrinsics.
+
+    Returns:
+        pixels (N, M, 2) and camera-frame points (N, M, 3) (depth clamped to 1e-6 mm for
+        the division: callers test the depth themselves).
+    """
+    p = np.einsum("nmj,nij->nmi", X, R, optimize=True) + t[:, None, :]  # optimize: 2× matmul's speed
+    z = np.maximum(p[..., 2], 1e-6)
+    u = (K[0, 0] * p[..., 0] + K[0, 1] * p[..., 1]) / z + K[0, 2]
+    v = K[1, 1] * p[..., 1] / z + K[1, 2]
+    return np.stack([u, v], axis=-1), p
+
+
+def twist_jacobian(p: np.ndarray, q: np.ndarray, K: np.ndarray) -> np.ndarray:
+    """Derivatives of the pixels of camera-frame points by a small twist (ω, v) about a
+    centre c: p ← exp(ω)(p − c) + c + v. Turning about the object rather than the camera
+    keeps rotation and translation apart (a turn about the camera moves the object sideways).
+
+    A turn moves a point by ω × q, so a pixel coordinate with gradient g (over the point)
+    changes by ω · (q × g).
+
+    Args:
+        p: (N, M, 3) camera-frame points; q: (N, M, 3) the same less the centre.
+        K: (3, 3) intrinsics.
+
+    Returns:
+        (N, 6, 2, M): parameter (ω, v), pixel coordinate (u, v), point; parameter-first, so
+        that each row is contiguous.
+    """
+    fx, skew, fy = K[0, 0], K[0, 1], K[1, 1]
+    inverse_z = 1.0 / np.maximum(p[..., 2], 1e-6)
+    du = (fx * inverse_z, skew * inverse_z, -(fx * p[..., 0] + skew * p[..., 1]) * inverse_z**2)
+    dv = (0.0, fy * inverse_z, -fy * p[..., 1] * inverse_z**2)
+    qx, qy, qz = q[..., 0], q[..., 1], q[..., 2]
+    J = np.empty((p.shape[0], 6, 2, p.shape[1]))
+    for row, (gx, gy, gz) in enumerate((du, dv)):
+        J[:, 0, row] = qy * gz - qz * gy
+        J[:, 1, row] = qz * gx - qx * gz
+        J[:, 2, row] = qx * gy - qy * gx
+        J[:, 3, row], J[:, 4, row], J[:, 5, row] = gx, gy, gz
+    return J
+
+
 def nearest_rotation(M: np.ndarray) -> np.ndarray:
     """The rotation closest to ``M`` in the Frobenius norm (polar decomposition).
 

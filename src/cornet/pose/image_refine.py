@@ -30,9 +30,9 @@ import cv2
 import numpy as np
 
 from cornet.corners import Corners
-from cornet.geometry import Camera, Pose, project
+from cornet.geometry import Camera, Pose, project, project_points, twist_jacobian
 from cornet.mesh import CadModel
-from cornet.pose.score import score_poses, score_windows, strongest_gradient
+from cornet.pose.score import score_poses, score_windows, strongest_gradient, strongest_gradient_at
 from cornet.pose.simulate import facing_corners
 from cornet.render import get_renderer
 
@@ -74,17 +74,17 @@ def contour_points(
     depth, normals = depth[0], normals[0]
     silhouette = (depth > 0).astype(np.float32)
     channels = np.concatenate([normals, 2.0 * silhouette[..., None]], axis=2).astype(np.float32)
-    gx, gy = strongest_gradient(channels)
-    magnitude = np.hypot(gx, gy)
-    if magnitude.max() <= 0:
-        return ContourPoints(np.zeros((0, 3)), np.zeros((0, 2)), np.zeros((0, 2)), np.zeros(0))
     # Edge pixels on the object's side, where the depth gives the model point: the outline
     # and sharp creases (normals turning by more than ~40° across a pixel), not the soft
     # shading of fillets, whose image edges are weak and shifted.
     sx, sy = strongest_gradient(2.0 * silhouette)
-    outline = np.hypot(sx, sy) > 1.0
-    crease = magnitude > sharp_crease
-    ys, xs = np.nonzero((outline | crease) & (depth > 0))
+    edges = np.hypot(sx, sy) > 1.0
+    outline = edges
+    if np.isfinite(sharp_crease):
+        edges = edges | (np.hypot(*strongest_gradient(channels)) > sharp_crease)
+    ys, xs = np.nonzero(edges & (depth > 0))
+    if len(xs) == 0:
+        return ContourPoints(np.zeros((0, 3)), np.zeros((0, 2)), np.zeros((0, 2)), np.zeros(0))
     if len(xs) > max_points:  # evenly along the pixel list: deterministic, spread over the outline
         keep = np.linspace(0, len(xs) - 1, max_points).round().astype(int)
         ys, xs = ys[keep], xs[keep]
@@ -92,7 +92,7 @@ def contour_points(
     rays = np.linalg.solve(window.K, np.stack([xs, ys, np.ones_like(xs)]).astype(np.float64))  # (3, N)
     cam = (rays * z).T
     model_points = (cam - pose.t) @ pose.R  # R^T (X_cam − t), row-wise
-    direction = np.stack([gx[ys, xs], gy[ys, xs]], axis=1).astype(np.float64)
+    direction = np.stack(strongest_gradient_at(channels, ys, xs), axis=1).astype(np.float64)
     direction /= np.maximum(np.linalg.norm(direction, axis=1, keepdims=True), 1e-12)
     inset = np.where(outline[ys, xs], 0.5 / windows.scale[0], 0.0)
     return ContourPoints(model_points, project(model_points, pose, camera), direction, inset)
@@ -114,7 +114,7 @@ def search_edges(
     steps = np.arange(-np.ceil(half_range), np.ceil(half_range) + 1)
     positions = image_points[:, None, :] + steps[None, :, None] * normals[:, None, :]  # (N, S, 2)
     sampled = cv2.remap(
-        gradient.astype(np.float32),
+        np.asarray(gradient, dtype=np.float32),  # no copy of the whole image's gradient per call
         positions[..., 0].astype(np.float32),
         positions[..., 1].astype(np.float32),
         cv2.INTER_LINEAR,
@@ -147,26 +147,12 @@ def gauss_newton_step(
 ) -> Pose:
     """One Huber-weighted Gauss–Newton step on the point-to-line residuals
     n_i · (π(R X_i + t) − y_i), over a twist (ω, v) about the points' centre c (camera
-    frame): p ← exp(ω)(p − c) + c + v. Turning about the object rather than the camera keeps
-    rotation and translation apart (a turn about the camera moves the object sideways)."""
+    frame): p ← exp(ω)(p − c) + c + v (``cornet.geometry.twist_jacobian``)."""
     cam = pose.apply(model_points)
     centre = cam.mean(axis=0)
-    x, y, z = cam[:, 0], cam[:, 1], np.maximum(cam[:, 2], 1e-6)
-    projected = np.stack([camera.fx * x / z + camera.cx, camera.fy * y / z + camera.cy], axis=1)
-    residual = np.einsum("nk,nk->n", normals, projected - targets)
-    # dπ/dp (N, 2, 3), dp/d(ω, v) = [−[p]×, I] (N, 3, 6)
-    d_pi = np.zeros((len(cam), 2, 3))
-    d_pi[:, 0, 0] = camera.fx / z
-    d_pi[:, 0, 2] = -camera.fx * x / z**2
-    d_pi[:, 1, 1] = camera.fy / z
-    d_pi[:, 1, 2] = -camera.fy * y / z**2
-    rx, ry, rz = (cam - centre).T
-    d_p = np.zeros((len(cam), 3, 6))
-    d_p[:, 0, 1], d_p[:, 0, 2] = rz, -ry
-    d_p[:, 1, 0], d_p[:, 1, 2] = -rz, rx
-    d_p[:, 2, 0], d_p[:, 2, 1] = ry, -rx
-    d_p[:, :, 3:] = np.eye(3)
-    J = np.einsum("nk,nkj,njm->nm", normals, d_pi, d_p)  # (N, 6)
+    residual = np.einsum("nk,nk->n", normals, project_points(cam, camera.K) - targets)
+    pixel_jacobian = twist_jacobian(cam[None], (cam - centre)[None], camera.K)[0]  # (6, 2, N)
+    J = np.einsum("pkn,nk->np", pixel_jacobian, normals)  # (N, 6)
     weights = np.where(np.abs(residual) <= huber_px, 1.0, huber_px / np.maximum(np.abs(residual), 1e-12))
     JtW = J.T * weights
     H = JtW @ J

@@ -17,7 +17,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from cornet.corners import PERMUTATIONS
-from cornet.geometry import Camera
+from cornet.geometry import Camera, project_posed, twist_jacobian
 
 _CHUNK = 1024  # hypotheses matched at once: bounds memory to about CHUNK × C × D numbers
 
@@ -187,12 +187,12 @@ def match_detections(
     if H == 0 or D == 0:
         return outputs
     size = np.maximum(np.linalg.norm(detected[:, 1:] - detected[:, :1], axis=2).mean(axis=1), 1.0)
+    relabelled = detected[:, np.stack(orders)].astype(np.float32)  # (D, O, 7, 2)
     for start in range(0, H, _CHUNK):
         rows = slice(start, min(H, start + _CHUNK))
         chunk = [Matches(m.error[rows], m.corner[rows], m.sigma[rows]) for m in outputs]
         _match_chunk(
-            hypotheses.R[rows], hypotheses.t[rows], model_points, facing, detected, size, camera, rules, chunk,
-            np.stack(orders),
+            hypotheses.R[rows], hypotheses.t[rows], model_points, facing, relabelled, size, camera, rules, chunk
         )  # fmt: skip
     return outputs
 
@@ -204,8 +204,9 @@ def point_weights(apex_weight: float) -> np.ndarray:
     return weights / weights.sum()
 
 
-def _match_chunk(R, t, model_points, facing, detected, size, camera, rules, outputs, table) -> None:
-    """:func:`match_detections` for a slice of hypotheses, written into views of its outputs."""
+def _match_chunk(R, t, model_points, facing, relabelled, size, camera, rules, outputs) -> None:
+    """:func:`match_detections` for a slice of hypotheses, written into views of its outputs;
+    ``relabelled`` (D, O, 7, 2): each detection under each relabelling."""
     K = camera.K
     # Apexes first (float32, squared distances): most (hypothesis, corner) pairs are far
     # from every detection and never reach the 7-point comparison.
@@ -217,21 +218,18 @@ def _match_chunk(R, t, model_points, facing, detected, size, camera, rules, outp
     if facing is not None:
         outward = np.matmul(R, facing.T).transpose(0, 2, 1).astype(np.float32)
         usable &= np.sum(outward * -apex_cam, axis=2) > 0
-    h, c, d = _close_pairs(u, v, usable, detected[:, 0], max(rule.reach for rule in rules) * size)
+    h, c, d = _close_pairs(u, v, usable, relabelled[:, 0, 0], max(rule.reach for rule in rules) * size)
     if len(h) == 0:
         return
-    points = np.matmul(model_points[c], R[h].transpose(0, 2, 1)) + t[h][:, None, :]  # (P, 7, 3)
-    pz = np.maximum(points[..., 2], 1e-6)
-    projected = np.stack(
-        [
-            (K[0, 0] * points[..., 0] + K[0, 1] * points[..., 1]) / pz + K[0, 2],
-            K[1, 1] * points[..., 1] / pz + K[1, 2],
-        ],
-        axis=-1,
-    )
-    valid = np.all(points[..., 2] > 1.0, axis=1)
-    candidates = detected[d][:, table]  # (P, O, 7, 2): each detection under each relabelling
-    point_distances = np.linalg.norm(candidates - projected[:, None], axis=3)  # (P, O, 7)
+    # Pairs come grouped by projected apex, and one is near several detections: project each once.
+    first = np.ones(len(h), bool)
+    first[1:] = (h[1:] != h[:-1]) | (c[1:] != c[:-1])
+    group = np.cumsum(first) - 1
+    projected, points = project_posed(R[h[first]], t[h[first]], model_points[c[first]], K)  # (U, 7, 2), (U, 7, 3)
+    projected, valid = projected[group], np.all(points[..., 2] > 1.0, axis=1)[group]  # (P, 7, 2), (P,)
+    # float32 from here: a pixel's ten-thousandth is far below any tolerance, and half the bytes.
+    offsets = relabelled[d] - projected.astype(np.float32)[:, None]  # (P, O, 7, 2)
+    point_distances = np.sqrt(offsets[..., 0] ** 2 + offsets[..., 1] ** 2)  # (P, O, 7)
     apex_distance = point_distances[:, 0, 0]  # the apex is the same under all of them
     rows = np.arange(len(h))
     for rule, out in zip(rules, outputs, strict=True):
@@ -243,57 +241,56 @@ def _match_chunk(R, t, model_points, facing, detected, size, camera, rules, outp
             arms = point_distances[..., 1:].mean(axis=2)  # (P, O)
             sigma = np.argmin(arms, axis=1)
             best = np.maximum(apex_distance, rule.arm_factor * arms[rows, sigma])
-        relative = np.where(valid & (apex_distance < rule.reach * size[d]), best / size[d], np.inf)
+        within = np.flatnonzero(valid & (apex_distance < rule.reach * size[d]))
+        relative = best[within] / size[d[within]]
         # The best pair per (hypothesis, detection): sort by error, the first occurrence wins.
-        order = np.lexsort((relative, d, h))
-        ho, co, do, so, ro = h[order], c[order], d[order], sigma[order], relative[order]
-        first = np.ones(len(ho), bool)
-        first[1:] = (ho[1:] != ho[:-1]) | (do[1:] != do[:-1])
-        out.error[ho[first], do[first]] = ro[first]
-        out.corner[ho[first], do[first]] = co[first]
-        out.sigma[ho[first], do[first]] = so[first]
+        pair = h[within] * len(size) + d[within]
+        order = np.lexsort((relative, pair))
+        pair, relative = pair[order], relative[order]
+        first = np.ones(len(pair), bool)
+        first[1:] = pair[1:] != pair[:-1]
+        ho, do = np.divmod(pair[first], len(size))
+        out.error[ho, do] = relative[first]
+        out.corner[ho, do] = c[within[order[first]]]
+        out.sigma[ho, do] = sigma[within[order[first]]]
 
 
 def _close_pairs(
     u: np.ndarray, v: np.ndarray, usable: np.ndarray, apexes: np.ndarray, radius: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(h, c, d) where projected apex (u, v)[h, c] is within radius[d] of detected apex d.
+    """(h, c, d) where projected apex (u, v)[h, c] is within radius[d] of detected apex d,
+    the pairs of one (h, c) next to each other.
 
-    A grid of cells as large as the largest radius, over the detections' extent: a projected
-    apex is compared only with the detections of its own and the 8 neighbouring cells, and
-    only if those cells hold any (one lookup in a 3×3-summed count grid).
+    A grid of cells as large as the largest radius, over the detections' extent (with a
+    margin of one cell): a projected apex is compared only with the detections of its own and
+    the 8 neighbouring cells, each cell's detections a run of the detections sorted by cell.
     """
     cell = float(radius.max())
     origin = apexes.min(axis=0) - cell
     columns, rows = (np.ceil((apexes.max(axis=0) + cell - origin) / cell).astype(int) + 1).tolist()
-    dx = np.floor((apexes[:, 0] - origin[0]) / cell).astype(int)
-    dy = np.floor((apexes[:, 1] - origin[1]) / cell).astype(int)
-    counts = np.zeros((columns + 2, rows + 2), int)
-    np.add.at(counts, (dx + 1, dy + 1), 1)
-    table = np.full((columns + 2, rows + 2, int(counts.max())), -1)
-    filled = np.zeros_like(counts)
-    for d in range(len(apexes)):  # D is small: tens of detections
-        table[dx[d] + 1, dy[d] + 1, filled[dx[d] + 1, dy[d] + 1]] = d
-        filled[dx[d] + 1, dy[d] + 1] += 1
-    padded = np.pad(counts, 1)
-    around = sum(
-        padded[1 + a : padded.shape[0] - 1 + a, 1 + b : padded.shape[1] - 1 + b] for a in (-1, 0, 1) for b in (-1, 0, 1)
-    )
+    stride = rows + 2  # cells are numbered column × stride + row, the margin included
+    dx = np.floor((apexes[:, 0] - origin[0]) / cell).astype(int) + 1
+    dy = np.floor((apexes[:, 1] - origin[1]) / cell).astype(int) + 1
+    detection_cell = dx * stride + dy
+    by_cell = np.argsort(detection_cell, kind="stable")
+    in_cell = np.bincount(detection_cell, minlength=(columns + 2) * stride)
+    first_in_cell = np.cumsum(in_cell) - in_cell
 
     px = np.floor((u - origin[0]) / cell)
     py = np.floor((v - origin[1]) / cell)
     inside = usable & (px >= 0) & (px < columns) & (py >= 0) & (py < rows)
     hs, cs = np.nonzero(inside)
-    px, py = px[hs, cs].astype(int) + 1, py[hs, cs].astype(int) + 1
-    busy = around[px, py] > 0
-    hs, cs, px, py = hs[busy], cs[busy], px[busy], py[busy]
-    neighbours = np.concatenate(
-        [table[px + a, py + b] for a in (-1, 0, 1) for b in (-1, 0, 1)], axis=1
-    )  # (N, 9 * max per cell), -1 where empty
-    point, slot = np.nonzero(neighbours >= 0)
-    h, c, d = hs[point], cs[point], neighbours[point, slot]
-    near = (u[h, c] - apexes[d, 0]) ** 2 + (v[h, c] - apexes[d, 1]) ** 2 < radius[d] ** 2
-    return h[near], c[near], d[near]
+    home = (px[hs, cs].astype(int) + 1) * stride + py[hs, cs].astype(int) + 1
+    around = np.array([a * stride + b for a in (-1, 0, 1) for b in (-1, 0, 1)])
+    neighbour_cells = (home[:, None] + around[None]).ravel()  # (N × 9,)
+    counts = in_cell[neighbour_cells]
+    owner = np.repeat(np.arange(len(counts)), counts)  # the (apex, neighbour cell) of each pair
+    rank = np.arange(len(owner)) - (np.cumsum(counts) - counts)[owner]
+    d = by_cell[first_in_cell[neighbour_cells[owner]] + rank]
+    point = owner // 9
+    near = (u[hs, cs][point] - apexes[d, 0]) ** 2 + (v[hs, cs][point] - apexes[d, 1]) ** 2 < radius[d] ** 2
+    point, d = point[near], d[near]
+    return hs[point], cs[point], d
 
 
 def refine_poses(
@@ -309,7 +306,8 @@ def refine_poses(
 
     Each pose has its own points; a weight of 0 leaves a point out (padding). A step is
     taken where it lowers that pose's cost, and its damping falls; elsewhere the damping
-    rises and the pose stays.
+    rises and the pose stays. A pose stops once a step gains less than a millionth of its
+    cost, or its damping has risen to 1e4.
 
     Args:
         R: (H, 3, 3); t: (H, 3), model to camera.
@@ -326,46 +324,41 @@ def refine_poses(
     if len(R) == 0:
         return R, t
     K = camera.K
-    damping = np.full(len(R), 1e-3)
 
-    def residuals(R: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        p = np.einsum("hij,hmj->hmi", R, X) + t[:, None, :]
-        z = np.maximum(p[..., 2], 1e-6)
-        u = (K[0, 0] * p[..., 0] + K[0, 1] * p[..., 1]) / z + K[0, 2]
-        v = K[1, 1] * p[..., 1] / z + K[1, 2]
-        r = np.stack([u, v], axis=-1) - y
+    def residuals(R: np.ndarray, t: np.ndarray, X: np.ndarray, y: np.ndarray, w: np.ndarray) -> tuple:
+        uv, p = project_posed(R, t, X, K)
+        r = uv - y
         return r, p, np.sum(w * np.sum(r**2, axis=-1), axis=1)
 
-    r, p, cost = residuals(R, t)
+    r, p, cost = residuals(R, t, X, y, w)
+    damping = np.full(len(R), 1e-3)
+    active = np.arange(len(R))
     for _ in range(iterations):
+        if len(active) == 0:
+            break
+        Xa, ya, wa, pa = X[active], y[active], w[active], p[active]
         # Turns about the points' weighted centre (camera frame), as in image_refine: rotation
-        # and translation stay apart, so one damping suits both. A turn ω moves a point by
-        # ω × q, so a pixel coordinate with gradient g (over the point) changes by ω · (q × g).
-        centre = np.sum(w[..., None] * p, axis=1) / np.maximum(w.sum(axis=1), 1e-12)[:, None]
-        q = p - centre[:, None, :]
-        z = np.maximum(p[..., 2], 1e-6)
-        zero = np.zeros_like(z)
-        du = np.stack([K[0, 0] / z, K[0, 1] / z, -(K[0, 0] * p[..., 0] + K[0, 1] * p[..., 1]) / z**2], axis=-1)
-        dv = np.stack([zero, K[1, 1] / z, -K[1, 1] * p[..., 1] / z**2], axis=-1)
-        Ju = np.concatenate([np.cross(q, du), du], axis=-1)  # (H, M, 6)
-        Jv = np.concatenate([np.cross(q, dv), dv], axis=-1)
-        normal = (Ju * w[..., None]).transpose(0, 2, 1) @ Ju + (Jv * w[..., None]).transpose(0, 2, 1) @ Jv
-        gradient = np.sum(Ju * (w * r[..., 0])[..., None] + Jv * (w * r[..., 1])[..., None], axis=1)
+        # and translation stay apart, so one damping suits both.
+        centre = np.sum(wa[..., None] * pa, axis=1) / np.maximum(wa.sum(axis=1), 1e-12)[:, None]
+        J = twist_jacobian(pa, pa - centre[:, None, :], K).reshape(len(active), 6, -1)  # (A, 6, 2M)
+        Jw = J * np.concatenate([wa, wa], axis=1)[:, None, :]
+        normal = Jw @ J.transpose(0, 2, 1)
+        gradient = (Jw @ r[active].transpose(0, 2, 1).reshape(len(active), -1, 1))[..., 0]
         diagonal = np.einsum("hii->hi", normal)
-        system = normal + (damping[:, None] * diagonal + 1e-9)[:, :, None] * np.eye(6)
+        system = normal + (damping[active, None] * diagonal + 1e-9)[:, :, None] * np.eye(6)
         delta = -np.linalg.solve(system, gradient[..., None])[..., 0]
         turn = Rotation.from_rotvec(delta[:, :3]).as_matrix()
-        R_new = turn @ R
-        t_new = np.einsum("hij,hj->hi", turn, t - centre) + centre + delta[:, 3:]
-        r_new, p_new, cost_new = residuals(R_new, t_new)
-        better = cost_new < cost
-        settled = np.where(better, cost - cost_new <= 1e-6 * cost, damping >= 1e4)
-        R[better], t[better], r[better], p[better], cost[better] = (
+        R_new = turn @ R[active]
+        t_new = np.einsum("hij,hj->hi", turn, t[active] - centre) + centre + delta[:, 3:]
+        r_new, p_new, cost_new = residuals(R_new, t_new, Xa, ya, wa)
+        better = cost_new < cost[active]
+        settled = np.where(better, cost[active] - cost_new <= 1e-6 * cost[active], damping[active] >= 1e4)
+        moved = active[better]
+        R[moved], t[moved], r[moved], p[moved], cost[moved] = (
             R_new[better], t_new[better], r_new[better], p_new[better], cost_new[better]
         )  # fmt: skip
-        damping = np.where(better, damping / 10, damping * 10)
-        if np.all(settled):
-            break
+        damping[active] = np.where(better, damping[active] / 10, damping[active] * 10)
+        active = active[~settled]
     return R, t
 
 
@@ -381,16 +374,18 @@ def cluster_poses(
     ``angle`` radians and ``distance`` mm of a representative joins it. Stops after
     ``limit`` representatives."""
     order = np.argsort(-priority, kind="stable")
+    flat = R.reshape(len(R), 9)
+    # The representatives' rotations and translations, kept contiguous: one small product per pose.
+    rep_R, rep_t = np.empty((len(order), 9)), np.empty((len(order), 3))
     chosen = np.zeros(len(order), int)
     count = 0
-    cos_limit = np.cos(angle)
+    trace_limit = 2 * np.cos(angle) + 1  # trace(Ra^T Rb) = sum(Ra * Rb) = 1 + 2 cos(angle)
     for k in order:
         if count:
-            reps = chosen[:count]
-            cos = (np.einsum("nij,ij->n", R[reps], R[k]) - 1) / 2  # trace(Ra^T Rb) = sum(Ra * Rb)
-            if np.any((cos > cos_limit) & (np.linalg.norm(t[reps] - t[k], axis=1) < distance)):
+            near_turn = rep_R[:count] @ flat[k] > trace_limit
+            if np.any(near_turn & (np.sum((rep_t[:count] - t[k]) ** 2, axis=1) < distance**2)):
                 continue
-        chosen[count] = k
+        chosen[count], rep_R[count], rep_t[count] = k, flat[k], t[k]
         count += 1
         if limit is not None and count >= limit:
             break

@@ -48,6 +48,16 @@ def strongest_gradient(channels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return np.take_along_axis(gx, strongest, 2)[..., 0], np.take_along_axis(gy, strongest, 2)[..., 0]
 
 
+def strongest_gradient_at(channels: np.ndarray, ys: np.ndarray, xs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`strongest_gradient` of ``channels`` (H, W, C) at the pixels (ys, xs) (N,) alone:
+    (gx, gy), each (N,)."""
+    gx = cv2.Sobel(channels, cv2.CV_32F, 1, 0, ksize=3)[ys, xs]  # (N, C)
+    gy = cv2.Sobel(channels, cv2.CV_32F, 0, 1, ksize=3)[ys, xs]
+    strongest = np.argmax(gx * gx + gy * gy, axis=1)
+    rows = np.arange(len(strongest))
+    return gx[rows, strongest], gy[rows, strongest]
+
+
 def score_windows(model: CadModel, poses: list[Pose], camera: Camera, crop: tuple[int, int]) -> ScoreWindows:
     """A crop camera per pose, centred on the projection of the model's bounding box."""
     width, height = crop
