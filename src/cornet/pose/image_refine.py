@@ -77,11 +77,10 @@ def contour_points(
     # Edge pixels on the object's side, where the depth gives the model point: the outline
     # and sharp creases (normals turning by more than ~40° across a pixel), not the soft
     # shading of fillets, whose image edges are weak and shifted.
-    sx, sy = strongest_gradient(2.0 * silhouette)
-    edges = np.hypot(sx, sy) > 1.0
-    outline = edges
-    if np.isfinite(sharp_crease):
-        edges = edges | (np.hypot(*strongest_gradient(channels)) > sharp_crease)
+    outline = np.hypot(*strongest_gradient(2.0 * silhouette)) > 1.0
+    edges = outline
+    if np.isfinite(sharp_crease):  # creases need every pixel's gradient; the outline only its samples'
+        edges = outline | (np.hypot(*strongest_gradient(channels)) > sharp_crease)
     ys, xs = np.nonzero(edges & (depth > 0))
     if len(xs) == 0:
         return ContourPoints(np.zeros((0, 3)), np.zeros((0, 2)), np.zeros((0, 2)), np.zeros(0))
