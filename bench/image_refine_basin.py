@@ -5,9 +5,10 @@
 For each of the T-LESS objects 7, 8, 20, 26, 29, ``--scenes`` rendered scenes of the object
 alone on a textured plane, 0.6–0.8 m away. Each true pose is turned by a rotation error
 (random axis) and shifted by a translation error (random direction, % of the diameter),
-then refined against the image (``cornet.pose.image_refine.refine_to_image``). Success = the
-refined pose within 10% of the diameter (ADD up to the symmetries found from the geometry);
-the start counts as a success only when it already was. Prints the table and draws it.
+then refined against the image (``cornet.pose.image_refine.refine_to_image``, the full model
+and the image's colours, as the pose search refines). Success = the refined pose within 10%
+of the diameter (ADD up to the symmetries found from the geometry); the start counts as a
+success only when it already was. Prints the table and draws it.
 """
 
 from __future__ import annotations
@@ -54,7 +55,6 @@ def _run(task: tuple[int, int]) -> np.ndarray:
     maker, points, symmetries = _STATE[obj_id]
     scene = maker.make(0, scene_index)
     model, truth, camera = maker.models[obj_id], scene.spec.objects[0].pose, scene.spec.camera
-    scoring_model = model.simplified(0.015 * model.diameter)
     gradient = image_gradients(scene.rgb)
     rng = np.random.default_rng([obj_id, scene_index])
     out = np.zeros((len(ROTATIONS), len(TRANSLATIONS), 2))
@@ -64,7 +64,7 @@ def _run(task: tuple[int, int]) -> np.ndarray:
             direction /= np.linalg.norm(direction)
             R = axis_angle_to_matrix(rng.normal(size=3), np.radians(degrees)) @ truth.R
             start = Pose(R, truth.t + share / 100 * model.diameter * direction)
-            refined = refine_to_image(scoring_model, start, gradient, camera)
+            refined = refine_to_image(model, start, gradient, camera, image=scene.rgb)
             for k, pose in enumerate((start, refined)):
                 out[i, j, k] = add_symmetric(pose.R, pose.t, truth.R, truth.t, points, symmetries) / model.diameter
     return out

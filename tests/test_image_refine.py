@@ -16,6 +16,7 @@ from cornet.pose.image_refine import (
     refine_to_image,
     refine_where_better,
     search_edges,
+    search_outline_by_colour,
 )
 from cornet.pose.ransac import refine_poses
 from cornet.pose.score import image_gradients, score_poses
@@ -63,6 +64,57 @@ def test_an_edge_across_a_line_is_found_at_its_offset():
     assert np.all(strength > 0)
 
 
+def test_an_outline_beside_a_stronger_edge_inside_the_object_is_placed_by_its_colours():
+    # Pink background up to x = 99, the object from x = 100: a lit grey face, then from
+    # x = 108 a dark one. The crease between the faces is twice the outline's contrast.
+    image = np.full((60, 200, 3), (200, 130, 150), np.uint8)
+    image[:, 100:108] = 200
+    image[:, 108:] = 60
+    gradient = image_gradients(image)
+    points = np.stack([np.full(40, 100.0), np.arange(10.0, 50.0)], axis=1)  # the object's outermost pixels
+    normals = np.tile([1.0, 0.0], (40, 1))  # into the object
+    by_gradient, _ = search_edges(gradient, points, normals, 10)
+    assert by_gradient == pytest.approx(np.full(40, 7.5), abs=0.3)  # the crease at x = 107.5
+    by_colour, contrast = search_outline_by_colour(image, gradient, points, normals, 10)
+    assert by_colour == pytest.approx(np.full(40, -0.5), abs=0.3)  # the outline at x = 99.5
+    assert np.all(contrast > 0.5)
+
+
+def test_colours_that_do_not_separate_give_no_contrast():
+    image = np.full((60, 200, 3), 128, np.uint8)
+    image[:, 100:] = 130  # the same colour bin on both sides: an edge colour cannot place
+    points = np.stack([np.full(40, 100.0), np.arange(10.0, 50.0)], axis=1)
+    _, contrast = search_outline_by_colour(image, image_gradients(image), points, np.tile([1.0, 0.0], (40, 1)), 10)
+    assert np.all(contrast < 0.1)
+
+
+def test_a_line_that_leaves_the_image_is_left_to_the_gradient():
+    image = np.full((60, 200, 3), (200, 130, 150), np.uint8)
+    image[:, 100:] = 60
+    points = np.stack([np.full(40, 100.0), np.arange(10.0, 50.0)], axis=1)
+    points[-1] = [196.0, 30.0]  # this line runs past x = 199
+    normals = np.tile([1.0, 0.0], (40, 1))
+    normals[-1] = [-1.0, 0.0]
+    _, contrast = search_outline_by_colour(image, image_gradients(image), points, normals, 10)
+    assert np.all(contrast[:-1] > 0.5) and contrast[-1] == 0.0
+
+
+def test_each_outline_sample_knows_how_far_the_object_runs_on_along_its_line(tless_models):
+    model = tless_models[20]  # its pins are a few pixels thick
+    pose = Pose(axis_angle_to_matrix([0.2, 1.0, 0.1], 1.2), np.array([5.0, 0.0, 650.0]))
+    contour = contour_points(model, pose, CAMERA, (240, 180), 300)
+    silhouette = get_renderer().render_depth_normals([model], [pose], [CAMERA])[0][0] > 0
+
+    def inside(offsets: np.ndarray) -> np.ndarray:
+        p = np.rint(contour.image_points + offsets[:, None] * contour.normals).astype(int)
+        return silhouette[p[:, 1], p[:, 0]]
+
+    ends = contour.thickness < 0.8 * contour.thickness.max()  # the object ends within reach
+    assert ends.sum() > 20
+    assert inside(0.5 * contour.thickness).mean() > 0.9
+    assert inside(contour.thickness + 2.0)[ends].mean() < 0.2  # just past the far side: background
+
+
 def test_gauss_newton_recovers_a_small_shift_from_exact_correspondences(tless_models):
     model = tless_models[8]
     pose = Pose(axis_angle_to_matrix([1.0, 0.5, 0.2], 1.0), np.array([10.0, -5.0, 700.0]))
@@ -79,13 +131,14 @@ def test_gauss_newton_recovers_a_small_shift_from_exact_correspondences(tless_mo
 
 
 @pytest.mark.parametrize("obj_id", [7, 8])
-def test_a_pose_off_by_a_few_degrees_and_millimetres_converges_back(tless_models, obj_id):
+@pytest.mark.parametrize("by_colour", [False, True])
+def test_a_pose_off_by_a_few_degrees_and_millimetres_converges_back(tless_models, obj_id, by_colour):
     model = tless_models[obj_id]
     rng = np.random.default_rng(obj_id)
     for _ in range(3):
         pose, image = _scene(model, rng)
         start = _perturbed(pose, rng, 6.0, 0.04, model.diameter)
-        refined = refine_to_image(model, start, image_gradients(image), CAMERA)
+        refined = refine_to_image(model, start, image_gradients(image), CAMERA, image=image if by_colour else None)
         assert _error(model, refined, pose) < 0.7 * _error(model, start, pose)
         assert _error(model, refined, pose) < 0.03
 
@@ -128,6 +181,29 @@ def test_precise_corners_refuse_a_drift_in_depth_that_edges_allow(tless_models):
     drifted = Pose(pose.R, pose.t * 1.01)  # 7 mm further: the outline moves by a fraction of a pixel
     assert consistent_with_corners(pose, pose, evidence, CAMERA)
     assert not consistent_with_corners(pose, drifted, evidence, CAMERA)
+
+
+def test_two_corners_do_not_refuse_a_pose_their_apexes_noise_away_but_refuse_one_beyond(tless_models):
+    # A pose fitted to two corners puts their apexes within a pixel or two of the detections,
+    # whatever their noise: their residuals do not tell it, and the noise a detector has
+    # (several pixels) is assumed. Here the fit is exact.
+    model = tless_models[8]
+    corners = extract_corners(model)
+    pose = Pose(axis_angle_to_matrix([1.0, 0.3, 0.2], 1.1), np.array([10.0, -5.0, 700.0]))
+    facing = facing_corners(corners, pose)
+    apexes = project(corners.apex[facing], pose, CAMERA)
+    gaps = np.linalg.norm(apexes[:, None] - apexes[None], axis=2) + np.eye(len(facing)) * 1e9
+    chosen = facing[np.argsort(-gaps.min(axis=1))[:2]]  # two corners with no other apex near
+    control = corners.control_points(20.0)[chosen]
+    image_points = project(control, pose, CAMERA)
+    evidence = CornerEvidence(corners, image_points[:, 0], np.ones(2, bool), control, image_points)
+    pixel_mm = pose.t[2] / CAMERA.fx
+
+    def shifted(pixels: float) -> Pose:
+        return Pose(pose.R, pose.t + [pixels * pixel_mm, 0.0, 0.0])
+
+    assert consistent_with_corners(pose, shifted(4.5), evidence, CAMERA)
+    assert not consistent_with_corners(pose, shifted(12.0), evidence, CAMERA)
 
 
 def test_rough_corners_matched_to_the_wrong_corners_do_not_refuse_the_truth(tless_models):

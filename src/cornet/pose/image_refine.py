@@ -9,7 +9,13 @@ One round, at the current pose:
 2. along the correspondence line u_i + s·n_i, s ∈ [−r, r] pixels, the image edge that runs
    along the model's edge is sought: the largest |g_I · n_i| (g_I the smoothed image
    gradient of ``cornet.pose.score.image_gradients``), weighted by a broad Gaussian in s
-   and located to a sub-pixel by a parabola; lines without a clear edge are left out;
+   and located to a sub-pixel by a parabola; lines without a clear edge are left out.
+   Where the object's colours and the background's differ, the outline is placed instead
+   where the colours along the line turn from the background's to the object's (the two
+   colour histograms gathered from the lines' two halves, as region-based trackers such
+   as RBOT and SRT3D do), then on the strongest edge within a pixel or two of that: a
+   strong edge inside the object (a crease between a lit face and a dark one) no longer
+   passes for its outline;
 3. Gauss–Newton on the point-to-line distances n_i · (π(R X_i + t) − y_i), y_i = u_i + s_i n_i,
    with Huber weights, over a 6-DOF twist of the pose.
 
@@ -48,19 +54,30 @@ class ImageRefineSettings:
     # 85% with three (bench/image_refine_basin.py); the rendering, not the step, is the cost.
     steps_per_round: int = 3
     min_lines: int = 12  # fewer usable lines than this: stop (the pose is left as it is)
+    # Lines whose two sides' colours separate by at least this (the mean probability of the
+    # object's colours a few pixels inside the split minus outside) are placed by colour
+    # (search_outline_by_colour); None: by the image's gradient alone. From the true pose and
+    # from 15° and 10% of the diameter off, 50 scenes of T-LESS 7, 8, 20, 26, 29 (those of
+    # bench/pose_noise.py): 49 and 36 come back within 10% of the diameter, against 46 and 30
+    # by the gradient alone.
+    colour_contrast: float | None = 0.3
 
 
 @dataclass(frozen=True)
 class ContourPoints:
     """Edge samples of a rendering: model points (N, 3), their image position (N, 2), the
-    unit direction across the edge (N, 2), full-image pixels, and how far inside the edge
-    each sample lies along that direction (N,): an outline sample is the centre of the
-    object's outermost pixel, half a (window) pixel inside the image edge."""
+    unit direction across the edge (N, 2; on the outline, into the object), full-image
+    pixels, and how far inside the edge each sample lies along that direction (N,): an
+    outline sample is the centre of the object's outermost pixel, half a (window) pixel
+    inside the image edge; and how far the rendering runs on from each sample along its
+    direction before it leaves the object (N,; full-image pixels, at most
+    ``_THICKNESS_WINDOW_PX`` window pixels): a thin part (a pin) ends within the line."""
 
     model_points: np.ndarray
     image_points: np.ndarray
     normals: np.ndarray
     inset: np.ndarray
+    thickness: np.ndarray
 
 
 def contour_points(
@@ -83,7 +100,7 @@ def contour_points(
         edges = outline | (np.hypot(*strongest_gradient(channels)) > sharp_crease)
     ys, xs = np.nonzero(edges & (depth > 0))
     if len(xs) == 0:
-        return ContourPoints(np.zeros((0, 3)), np.zeros((0, 2)), np.zeros((0, 2)), np.zeros(0))
+        return ContourPoints(np.zeros((0, 3)), np.zeros((0, 2)), np.zeros((0, 2)), np.zeros(0), np.zeros(0))
     if len(xs) > max_points:  # evenly along the pixel list: deterministic, spread over the outline
         keep = np.linspace(0, len(xs) - 1, max_points).round().astype(int)
         ys, xs = ys[keep], xs[keep]
@@ -94,7 +111,24 @@ def contour_points(
     direction = np.stack(strongest_gradient_at(channels, ys, xs), axis=1).astype(np.float64)
     direction /= np.maximum(np.linalg.norm(direction, axis=1, keepdims=True), 1e-12)
     inset = np.where(outline[ys, xs], 0.5 / windows.scale[0], 0.0)
-    return ContourPoints(model_points, project(model_points, pose, camera), direction, inset)
+    return ContourPoints(model_points, project(model_points, pose, camera), direction, inset,
+                         _thickness(depth > 0, xs, ys, direction) / windows.scale[0])  # fmt: skip
+
+
+_THICKNESS_WINDOW_PX = 48
+
+
+def _thickness(mask: np.ndarray, xs: np.ndarray, ys: np.ndarray, directions: np.ndarray) -> np.ndarray:
+    """(N,) pixels from each (xs, ys) along ``directions`` (N, 2) to the first pixel outside
+    ``mask`` (h, w) (``_THICKNESS_WINDOW_PX`` where there is none that near)."""
+    steps = np.arange(1, _THICKNESS_WINDOW_PX + 1)
+    px = np.rint(xs[:, None] + steps[None] * directions[:, :1]).astype(int)
+    py = np.rint(ys[:, None] + steps[None] * directions[:, 1:]).astype(int)
+    height, width = mask.shape
+    within = (px >= 0) & (px < width) & (py >= 0) & (py < height)
+    inside = within & mask[np.clip(py, 0, height - 1), np.clip(px, 0, width - 1)]
+    leaves = ~inside
+    return np.where(leaves.any(axis=1), steps[np.argmax(leaves, axis=1)], _THICKNESS_WINDOW_PX).astype(np.float64)
 
 
 def search_edges(
@@ -136,6 +170,83 @@ def search_edges(
     return steps[best] + np.clip(shift, -0.5, 0.5), strength
 
 
+_COLOUR_BINS = 8  # per RGB channel: a few thousand samples per round fill 512 bins
+_CONTRAST_PX = 6  # how far either side of a split its colours are compared
+# Object probabilities within this of 0.5 count as 0.5. Without it (or at 0.15) the outline of
+# a grey part on a background with grey patches was placed on the patches' edges, 2.5 mm off in
+# depth with precise corners (tests/test_pose.py); 0.25 costs 4 of 41 returns from 15° and 10%
+# off on bench/pose_noise.py's scenes.
+_AMBIGUOUS = 0.25
+
+
+def colour_bins(image: np.ndarray) -> np.ndarray:
+    """(...) each colour's bin in a histogram of ``_COLOUR_BINS`` per RGB channel, from (..., 3) RGB uint8."""
+    quantised = (np.asarray(image, dtype=np.int32) * _COLOUR_BINS) // 256
+    return (quantised[..., 0] * _COLOUR_BINS + quantised[..., 1]) * _COLOUR_BINS + quantised[..., 2]
+
+
+def search_outline_by_colour(
+    image: np.ndarray,
+    gradient: np.ndarray,
+    image_points: np.ndarray,
+    normals: np.ndarray,
+    half_range: float,
+    thickness: np.ndarray | None = None,
+    snap_px: float = 2.0,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Along each line u_i + s·n_i, |s| ≤ half_range, n_i pointing into the object (as
+    :func:`contour_points` gives them), the offset where the colours turn from the
+    background's to the object's, and how clearly they do.
+
+    The object's colour histogram is gathered from the lines' inner halves (s > 0, up to
+    ``thickness``), the background's from their outer halves; each line is split where that
+    explains its colours best (background before, object after), and the split moved onto
+    the strongest image edge within ``snap_px`` of it, where there is one.
+
+    Args:
+        image: (H, W, 3) RGB uint8; gradient: (H, W, 2) its ``image_gradients``.
+        image_points: (N, 2); normals: (N, 2) unit.
+        thickness: (N,) pixels from each point to the object's far side along its line
+            (``ContourPoints.thickness``); None: the object fills each inner half.
+
+    Returns:
+        offsets (N,) pixels, and contrasts (N,) in [0, 1]: the mean probability of the
+        object's colours over a few pixels inside the split, less that outside (0 for a
+        line that leaves the image).
+    """
+    steps = np.arange(-np.ceil(half_range), np.ceil(half_range) + 1)
+    pixels = np.rint(image_points[:, None, :] + steps[None, :, None] * normals[:, None, :]).astype(int)  # (N, S, 2)
+    height, width = image.shape[:2]
+    in_image = (pixels[..., 0] >= 0) & (pixels[..., 0] < width) & (pixels[..., 1] >= 0) & (pixels[..., 1] < height)
+    seen = in_image
+    if thickness is not None:  # beyond its far side, a thin part's line is background again
+        seen = seen & (steps[None] <= thickness[:, None])
+    bins = colour_bins(image[np.clip(pixels[..., 1], 0, height - 1), np.clip(pixels[..., 0], 0, width - 1)])
+    inside = np.bincount(bins[seen & (steps > 0)], minlength=_COLOUR_BINS**3) + 1.0  # no colour impossible
+    outside = np.bincount(bins[seen & (steps < 0)], minlength=_COLOUR_BINS**3) + 1.0
+    inside, outside = inside[bins] / inside.sum(), outside[bins] / outside.sum()
+    p_object = np.where(seen, np.clip(inside / (inside + outside), 0.01, 0.99), 0.5)  # (N, S)
+    # Colours both histograms hold (a grey background behind a grey part) say nothing.
+    p_object = np.where(np.abs(p_object - 0.5) < _AMBIGUOUS, 0.5, p_object)
+    # Log-likelihood of the split between samples j and j + 1: background up to j, object after.
+    background = np.cumsum(np.log1p(-p_object), axis=1)
+    object_after = np.cumsum(np.log(p_object)[:, ::-1], axis=1)[:, ::-1]
+    nearer = -1e-6 * np.abs(steps[:-1] + 0.5)  # between equal splits, the one nearest the outline
+    split = np.argmax(background[:, :-1] + object_after[:, 1:] + nearer, axis=1)
+    offsets = steps[split] + 0.5
+    index = np.arange(len(steps))[None]
+    within = index - split[:, None]  # 1, 2, ... inside the split; 0, -1, ... outside
+    near_inside = (within > 0) & (within <= _CONTRAST_PX)
+    near_outside = (within <= 0) & (within > -_CONTRAST_PX)
+    contrast = (p_object * near_inside).sum(axis=1) / np.maximum(near_inside.sum(axis=1), 1) - (
+        p_object * near_outside
+    ).sum(axis=1) / np.maximum(near_outside.sum(axis=1), 1)
+    snapped, strength = search_edges(gradient, image_points + offsets[:, None] * normals, normals, snap_px)
+    # A line that leaves the image has no colours there to split by: the gradient places it.
+    contrast = np.where(in_image.all(axis=1), contrast, 0.0)
+    return offsets + np.where(strength > 0, snapped, 0.0), np.clip(contrast, 0.0, 1.0)
+
+
 def gauss_newton_step(
     pose: Pose,
     model_points: np.ndarray,
@@ -170,6 +281,7 @@ def refine_to_image(
     gradient: np.ndarray,
     camera: Camera,
     settings: ImageRefineSettings = ImageRefineSettings(),
+    image: np.ndarray | None = None,
 ) -> Pose:
     """``pose`` moved so that the model's rendered edges lie on the image's edges.
 
@@ -178,6 +290,8 @@ def refine_to_image(
         pose: the starting pose, model to camera.
         gradient: (H, W, 2) ``cornet.pose.score.image_gradients`` of the image.
         camera: the image's camera.
+        image: (H, W, 3) RGB uint8, the image itself: with it, outline lines whose two sides'
+            colours differ are placed by colour (``settings.colour_contrast``).
     """
     for half_range in settings.search_px:
         contour = contour_points(model, pose, camera, settings.crop, settings.max_points)
@@ -186,6 +300,13 @@ def refine_to_image(
         offsets, strength = search_edges(gradient, contour.image_points, contour.normals, half_range)
         # Lines whose best edge is weak against the others' carry no evidence.
         found = strength > 0.3 * np.percentile(strength, 75) if strength.any() else strength > 0
+        if image is not None and settings.colour_contrast is not None:
+            by_colour, contrast = search_outline_by_colour(
+                image, gradient, contour.image_points, contour.normals, half_range, contour.thickness
+            )
+            separated = (contrast >= settings.colour_contrast) & (contour.inset > 0)  # outline, not creases
+            offsets = np.where(separated, by_colour, offsets)
+            found |= separated
         if found.sum() < settings.min_lines:
             break
         targets = contour.image_points + (offsets + contour.inset)[:, None] * contour.normals
@@ -204,6 +325,12 @@ _CHI2_6DOF_95 = 12.6
 # to the pose, whichever pose it is.
 _TRUNCATION = 9.0
 _NOISE_FLOOR_PX = 0.25  # a floor to the estimated noise, for poses that fit their points exactly
+# Three points or fewer leave a six-degree-of-freedom fit nothing to tell their noise by (a
+# pose fitted to two rough corners puts their apexes within a pixel or two): at least this
+# much is assumed then. The shipped detector's apexes are off by ~4 px (median). With the
+# floor above instead, bench/pose_noise.py found 94% at noise (3, 8) px, a pose from two
+# corners refined onto the truth refused for apexes 4.6 px off where the fit had 1.2–2.1 px.
+_UNTOLD_NOISE_PX = 2.0
 # Arms at most this many times noisier than the apexes count in the test below.
 _PRECISE_ARMS = 2.0
 # Fewer inliers than this fit their pose so closely that their residuals say little of the noise.
@@ -247,7 +374,9 @@ def _noise(errors: np.ndarray) -> float:
     """σ of 2D Gaussian errors from the norms (N,) of their residuals after a pose fit: the
     median of the norm is 1.177 σ; the fit took six degrees of freedom."""
     equations = 2 * errors.size
-    unbiased = np.sqrt(equations / (equations - 6)) if equations > 6 else 1.0
+    if equations <= 6:
+        return max(float(np.median(errors)) / 1.177, _UNTOLD_NOISE_PX)
+    unbiased = np.sqrt(equations / (equations - 6))
     return max(float(np.median(errors)) / 1.177 * unbiased, _NOISE_FLOOR_PX)
 
 
@@ -314,7 +443,7 @@ def refine_where_better(
     Returns:
         the poses (N,), their scores (N,), and which were replaced (N,) bool.
     """
-    moved = [refine_to_image(model, pose, gradient, camera, settings) for pose in poses]
+    moved = [refine_to_image(model, pose, gradient, camera, settings, image) for pose in poses]
     moved_scores, _, _ = score_poses(scoring_model or model, moved, image, camera, crop, orientation, gradient)
     better = moved_scores > np.asarray(scores)
     for k, (start, end) in enumerate(zip(poses, moved, strict=True)):
