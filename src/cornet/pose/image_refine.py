@@ -118,16 +118,24 @@ def contour_points(
 _THICKNESS_WINDOW_PX = 48
 
 
+def _pixels_along(
+    array: np.ndarray, points: np.ndarray, directions: np.ndarray, steps: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """``array``'s (h, w, ...) values at the pixels nearest points (N, 2) + s · directions (N, 2),
+    s in ``steps`` (S,): (N, S, ...), and which of those pixels lie in it, (N, S) bool (outside,
+    the value is the nearest border pixel's)."""
+    pixels = np.rint(points[:, None, :] + steps[None, :, None] * directions[:, None, :]).astype(int)  # (N, S, 2)
+    height, width = array.shape[:2]
+    within = (pixels[..., 0] >= 0) & (pixels[..., 0] < width) & (pixels[..., 1] >= 0) & (pixels[..., 1] < height)
+    return array[np.clip(pixels[..., 1], 0, height - 1), np.clip(pixels[..., 0], 0, width - 1)], within
+
+
 def _thickness(mask: np.ndarray, xs: np.ndarray, ys: np.ndarray, directions: np.ndarray) -> np.ndarray:
     """(N,) pixels from each (xs, ys) along ``directions`` (N, 2) to the first pixel outside
     ``mask`` (h, w) (``_THICKNESS_WINDOW_PX`` where there is none that near)."""
     steps = np.arange(1, _THICKNESS_WINDOW_PX + 1)
-    px = np.rint(xs[:, None] + steps[None] * directions[:, :1]).astype(int)
-    py = np.rint(ys[:, None] + steps[None] * directions[:, 1:]).astype(int)
-    height, width = mask.shape
-    within = (px >= 0) & (px < width) & (py >= 0) & (py < height)
-    inside = within & mask[np.clip(py, 0, height - 1), np.clip(px, 0, width - 1)]
-    leaves = ~inside
+    values, within = _pixels_along(mask, np.stack([xs, ys], axis=1), directions, steps)
+    leaves = ~(within & values)
     return np.where(leaves.any(axis=1), steps[np.argmax(leaves, axis=1)], _THICKNESS_WINDOW_PX).astype(np.float64)
 
 
@@ -215,13 +223,11 @@ def search_outline_by_colour(
         line that leaves the image).
     """
     steps = np.arange(-np.ceil(half_range), np.ceil(half_range) + 1)
-    pixels = np.rint(image_points[:, None, :] + steps[None, :, None] * normals[:, None, :]).astype(int)  # (N, S, 2)
-    height, width = image.shape[:2]
-    in_image = (pixels[..., 0] >= 0) & (pixels[..., 0] < width) & (pixels[..., 1] >= 0) & (pixels[..., 1] < height)
+    colours, in_image = _pixels_along(image, image_points, normals, steps)  # (N, S, 3)
     seen = in_image
     if thickness is not None:  # beyond its far side, a thin part's line is background again
         seen = seen & (steps[None] <= thickness[:, None])
-    bins = colour_bins(image[np.clip(pixels[..., 1], 0, height - 1), np.clip(pixels[..., 0], 0, width - 1)])
+    bins = colour_bins(colours)
     inside = np.bincount(bins[seen & (steps > 0)], minlength=_COLOUR_BINS**3) + 1.0  # no colour impossible
     outside = np.bincount(bins[seen & (steps < 0)], minlength=_COLOUR_BINS**3) + 1.0
     inside, outside = inside[bins] / inside.sum(), outside[bins] / outside.sum()
