@@ -179,24 +179,30 @@ def test_precise_corners_refuse_a_drift_in_depth_that_edges_allow(tless_models):
     pose = Pose(axis_angle_to_matrix([1.0, 0.3, 0.2], 1.1), np.array([10.0, -5.0, 700.0]))
     evidence = _evidence(corners, pose, np.random.default_rng(1), 0.5, 0.5, 15)
     drifted = Pose(pose.R, pose.t * 1.01)  # 7 mm further: the outline moves by a fraction of a pixel
-    assert consistent_with_corners(pose, pose, evidence, CAMERA)
-    assert not consistent_with_corners(pose, drifted, evidence, CAMERA)
+    precise = (0.5, 0.5)  # the detector's noise, as the search is told it
+    assert consistent_with_corners(pose, pose, evidence, CAMERA, precise)
+    assert not consistent_with_corners(pose, drifted, evidence, CAMERA, precise)
 
 
-def test_two_corners_do_not_refuse_a_pose_their_apexes_noise_away_but_refuse_one_beyond(tless_models):
-    # A pose fitted to two corners puts their apexes within a pixel or two of the detections,
-    # whatever their noise: their residuals do not tell it, and the noise a detector has
-    # (several pixels) is assumed. Here the fit is exact.
+@pytest.mark.parametrize("count", [2, 5])
+def test_corners_fitted_closely_do_not_refuse_a_pose_the_detectors_noise_allows_but_refuse_one_beyond(
+    tless_models, count
+):
+    # A pose fitted to a few corners, the ones RANSAC found it fits best, puts their apexes
+    # within a pixel or two of the detections, whatever the detector's noise: their residuals
+    # understate it, and the detector's noise (the shipped one's, by default: 3.5 px) is
+    # assumed instead. Here the fit is exact.
     model = tless_models[8]
     corners = extract_corners(model)
     pose = Pose(axis_angle_to_matrix([1.0, 0.3, 0.2], 1.1), np.array([10.0, -5.0, 700.0]))
     facing = facing_corners(corners, pose)
     apexes = project(corners.apex[facing], pose, CAMERA)
     gaps = np.linalg.norm(apexes[:, None] - apexes[None], axis=2) + np.eye(len(facing)) * 1e9
-    chosen = facing[np.argsort(-gaps.min(axis=1))[:2]]  # two corners with no other apex near
+    chosen = facing[np.argsort(-gaps.min(axis=1))[:count]]  # corners with no other apex near
+    assert np.sort(gaps.min(axis=1))[-count] > 20.0  # 12 px away, no other apex is near
     control = corners.control_points(20.0)[chosen]
     image_points = project(control, pose, CAMERA)
-    evidence = CornerEvidence(corners, image_points[:, 0], np.ones(2, bool), control, image_points)
+    evidence = CornerEvidence(corners, image_points[:, 0], np.ones(count, bool), control, image_points)
     pixel_mm = pose.t[2] / CAMERA.fx
 
     def shifted(pixels: float) -> Pose:

@@ -11,6 +11,7 @@ from cornet.errors import CornetError
 from cornet.eval.metrics import add_symmetric
 from cornet.geometry import Camera, GeometryError, Pose, axis_angle_to_matrix, project, random_rotation, rotation_angle
 from cornet.pose import PoseSettings, estimate_poses
+from cornet.pose.image_refine import ImageRefineSettings
 from cornet.pose.ransac import Hypotheses, Matches, MatchRule, match_detections, point_weights, refine_poses
 from cornet.pose.score import score_poses
 from cornet.pose.simulate import facing_corners, noisy_detections, object_box, outlier_detections
@@ -90,7 +91,11 @@ def test_recovers_the_pose_from_noisy_shuffled_detections_half_of_them_outliers(
         true = _visible_detections(model, corners, pose, rng, noise=0.5, count=15)
         assert len(true) >= 3
         detected = rng.permutation(np.concatenate([true, _outliers(rng, len(true))]))
-        results = estimate_poses(model, corners, detected, image, CAMERA, PoseSettings(spacing=SPACING))
+        # Told how precise its corners are, the search lets them hold the pose's depth, which
+        # edges fix weakly (assuming the shipped detector's noise, 3.5 px, the image moved the
+        # poses of T-LESS 20 and 26 by 3.4 and 5.0 mm in depth, 3.5 and 4.7% of the diameter).
+        precise = PoseSettings(spacing=SPACING, image_refine=ImageRefineSettings(corner_noise_px=(0.5, 0.5)))
+        results = estimate_poses(model, corners, detected, image, CAMERA, precise)
         assert results, "no pose found"
         assert _add(model, results[0].pose, pose) < 0.02 * model.diameter
         assert results[0].inliers >= len(true) - 1

@@ -61,6 +61,17 @@ class ImageRefineSettings:
     # bench/pose_noise.py): 49 and 36 come back within 10% of the diameter, against 46 and 30
     # by the gradient alone.
     colour_contrast: float | None = 0.3
+    # The least noise (σ, pixels) assumed of the detected corners: of their apexes, and of
+    # their other control points, whatever their residuals at the pose found from them say.
+    # RANSAC keeps the detections its pose fits best, so those residuals understate a
+    # detector's noise: on the rendered protocol (scripts/tless_protocol.py) the inlier apexes
+    # of a pose 13% of the diameter off were 0.4–1.0 px from it and 1.4–5.5 px from the true
+    # pose, and the corners refused the image's refinement onto the truth. The defaults are
+    # the shipped detector's on unseen objects (``cornet train --eval-only``: apexes 4.1 px,
+    # the seven points 11.4 px median; σ = median / 1.177): its arms never hold a pose, its
+    # apexes hold it to within their noise. A more precise detector should say so: precise
+    # corners hold a pose's depth, which edges hardly fix.
+    corner_noise_px: tuple[float, float] = (3.5, 9.7)
 
 
 @dataclass(frozen=True)
@@ -330,13 +341,6 @@ _CHI2_6DOF_95 = 12.6
 # A detection's squared error counts at most this many σ² (3σ): further off, it is an outlier
 # to the pose, whichever pose it is.
 _TRUNCATION = 9.0
-_NOISE_FLOOR_PX = 0.25  # a floor to the estimated noise, for poses that fit their points exactly
-# Three points or fewer leave a six-degree-of-freedom fit nothing to tell their noise by (a
-# pose fitted to two rough corners puts their apexes within a pixel or two): at least this
-# much is assumed then. The shipped detector's apexes are off by ~4 px (median). With the
-# floor above instead, bench/pose_noise.py found 94% at noise (3, 8) px, a pose from two
-# corners refined onto the truth refused for apexes 4.6 px off where the fit had 1.2–2.1 px.
-_UNTOLD_NOISE_PX = 2.0
 # Arms at most this many times noisier than the apexes count in the test below.
 _PRECISE_ARMS = 2.0
 # Fewer inliers than this fit their pose so closely that their residuals say little of the noise.
@@ -376,17 +380,24 @@ class CornerEvidence:
         return np.linalg.norm(projected - self.image_points[:, 1:], axis=2)
 
 
-def _noise(errors: np.ndarray) -> float:
-    """σ of 2D Gaussian errors from the norms (N,) of their residuals after a pose fit: the
-    median of the norm is 1.177 σ; the fit took six degrees of freedom."""
+def _noise(errors: np.ndarray, least: float) -> float:
+    """σ of 2D Gaussian errors from the norms (N,) of their residuals after a pose fit, at
+    least ``least``: the median of the norm is 1.177 σ; the fit took six degrees of freedom
+    (three points or fewer leave it nothing to tell their noise by)."""
     equations = 2 * errors.size
     if equations <= 6:
-        return max(float(np.median(errors)) / 1.177, _UNTOLD_NOISE_PX)
+        return least
     unbiased = np.sqrt(equations / (equations - 6))
-    return max(float(np.median(errors)) / 1.177 * unbiased, _NOISE_FLOOR_PX)
+    return max(float(np.median(errors)) / 1.177 * unbiased, least)
 
 
-def consistent_with_corners(start: Pose, end: Pose, evidence: CornerEvidence, camera: Camera) -> bool:
+def consistent_with_corners(
+    start: Pose,
+    end: Pose,
+    evidence: CornerEvidence,
+    camera: Camera,
+    least_noise: tuple[float, float] = ImageRefineSettings.corner_noise_px,
+) -> bool:
     """Whether ``end`` explains the detected corners about as well as ``start`` did: the
     growth of a cost, each error in units of its kind's noise, stays within what six
     degrees of freedom explain 95% of the time.
@@ -394,7 +405,9 @@ def consistent_with_corners(start: Pose, end: Pose, evidence: CornerEvidence, ca
     Apexes: each pose is judged by its own matches (every detected apex to the nearest facing
     CAD apex), since a pose off by a tenth of the object matches some detections to the
     wrong corners, by a truncated quadratic (MSAC) Σ min(e²/σ², 9) over all detections. σ,
-    the apexes' noise, is estimated from the inliers' errors at ``start``.
+    the apexes' noise, is estimated from the inliers' errors at ``start``, and is at least
+    ``least_noise[0]`` (``ImageRefineSettings.corner_noise_px``; the other points' at least
+    ``least_noise[1]``).
 
     The other control points count where there are enough inliers (6) to tell their noise
     and they are nearly as precise as the apexes: then they fix depth, which apexes alone
@@ -408,7 +421,7 @@ def consistent_with_corners(start: Pose, end: Pose, evidence: CornerEvidence, ca
     inliers = evidence.inliers & np.isfinite(before)
     if not inliers.any():
         return True
-    sigma = _noise(before[inliers])
+    sigma = _noise(before[inliers], least_noise[0])
 
     def msac(errors: np.ndarray) -> float:
         return float(np.sum(np.minimum((errors / sigma) ** 2, _TRUNCATION)))
@@ -416,7 +429,7 @@ def consistent_with_corners(start: Pose, end: Pose, evidence: CornerEvidence, ca
     growth = msac(evidence.apex_errors(end, camera)) - msac(before)
     if len(evidence.model_points) >= _CORNERS_FOR_ARM_NOISE:
         arms_before = evidence.arm_errors(start, camera)
-        arm_sigma = _noise(arms_before)
+        arm_sigma = _noise(arms_before, least_noise[1])
         if arm_sigma <= _PRECISE_ARMS * sigma:
             kept = arms_before < 3 * 1.177 * arm_sigma
             arms_after = evidence.arm_errors(end, camera)
@@ -454,6 +467,6 @@ def refine_where_better(
     better = moved_scores > np.asarray(scores)
     for k, (start, end) in enumerate(zip(poses, moved, strict=True)):
         if better[k] and evidence is not None:
-            better[k] = consistent_with_corners(start, end, evidence[k], camera)
+            better[k] = consistent_with_corners(start, end, evidence[k], camera, settings.corner_noise_px)
     chosen = [m if b else p for p, m, b in zip(poses, moved, better, strict=True)]
     return chosen, np.where(better, moved_scores, scores), better
