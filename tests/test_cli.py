@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 import json
 
 import numpy as np
@@ -10,6 +11,7 @@ import trimesh
 
 from cornet.assets import TLESS_MODELS, tless_model_path
 from cornet.cli import build_parser, main
+from cornet.errors import CornetError
 from cornet.io import write_image
 
 COMMANDS = ["corners", "info", "synth", "train", "detect", "estimate", "eval", "demo"]
@@ -136,3 +138,28 @@ def test_eval_help_shows_percent_signs_once(capsys):
         main(["eval", "--help"])
     text = " ".join(capsys.readouterr().out.split())
     assert "10/20/30% of the diameter" in text and "%%" not in text
+
+
+def _estimate_args(**options) -> argparse.Namespace:
+    return argparse.Namespace(**{"detections": "detections.json", "corner_noise": None, "max_poses": 5, **options})
+
+
+def test_the_corners_noise_of_estimate_comes_from_the_option_then_the_detections_file_then_the_default():
+    from cornet.cli import estimate_settings
+    from cornet.pose.image_refine import ImageRefineSettings
+
+    told = {"spacing": 20.0, "corner_noise_px": [0.5, 0.6]}
+    assert estimate_settings(_estimate_args(), told, None).image_refine.corner_noise_px == (0.5, 0.6)
+    chosen = estimate_settings(_estimate_args(corner_noise=[1.0, 2.0]), told, None)
+    assert chosen.image_refine.corner_noise_px == (1.0, 2.0)
+    untold = estimate_settings(_estimate_args(), {"spacing": 20.0}, None)
+    assert untold.image_refine.corner_noise_px == ImageRefineSettings().corner_noise_px
+    assert chosen.max_results == 5 and chosen.spacing == 20.0
+
+
+@pytest.mark.parametrize("noise", [[-1.0, 2.0], [1.0], "3.5 9.7", [1.0, float("inf")]])
+def test_a_detections_file_whose_corner_noise_is_not_two_positive_numbers_is_refused_by_name(noise):
+    from cornet.cli import estimate_settings
+
+    with pytest.raises(CornetError, match=r"detections\.json: corner_noise_px"):
+        estimate_settings(_estimate_args(), {"corner_noise_px": noise}, None)

@@ -7,13 +7,18 @@ Each subcommand parses its options here and imports its heavy modules only when 
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import sys
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from cornet import __version__
 from cornet.errors import CornetError
+
+if TYPE_CHECKING:
+    from cornet.pose import PoseSettings
 
 DEFAULT_SPACING_MM = 20.0
 
@@ -544,21 +549,66 @@ def _add_estimate(sub) -> None:
     p.add_argument("--out", default="poses.json", help="JSON output (default: %(default)s)")
     p.add_argument("--overlay", help="overlay PNG")
     p.add_argument("--max-poses", type=int, default=5, help="poses to keep, best first (default: %(default)s)")
+    p.add_argument(
+        "--corner-noise",
+        nargs=2,
+        type=float,
+        metavar=("APEX", "OTHER"),
+        help="the detected corners' noise, σ in pixels of the apexes and of the other control points, "
+        "as `cornet train --eval-only` measured it (median / 1.177); precise corners then hold the pose "
+        "where the image's edges would let it drift (default: the detections file's corner_noise_px, "
+        "else the shipped detector's 3.5 9.7)",
+    )
     p.add_argument("--scale", type=float, help="factor from the model file's unit to mm")
     p.add_argument("--device", default="cpu", help="cpu or cuda (default: %(default)s)")
     _add_runtime(p)
     p.set_defaults(run=_run_estimate)
 
 
-def _run_estimate(args) -> int:
+def _corner_noise(values, where: str) -> tuple[float, float]:
+    """(apex σ, other σ) pixels from two numbers, or a clear error naming ``where``."""
+    try:
+        apex, other = (float(v) for v in values)
+    except (TypeError, ValueError):
+        message = f"{where}: corner noise must be two numbers (apex σ, other σ; pixels), got {values!r}"
+        raise CornetError(message) from None
+    if not (math.isfinite(apex) and math.isfinite(other) and apex > 0 and other > 0):
+        raise CornetError(f"{where}: corner noise must be two positive numbers of pixels, got {apex}, {other}")
+    return apex, other
+
+
+def estimate_settings(args, detections_file: dict | None, detector) -> PoseSettings:
+    """The pose search's settings for ``cornet estimate``: the detector's (or the detections
+    file's) spacing and label orders, its corners' noise (``--corner-noise`` first, then the
+    file's ``corner_noise_px``), ``--max-poses``."""
     from dataclasses import replace
 
     from cornet.corners import LABEL_ORDERS
+    from cornet.pose import PoseSettings
+
+    noise = None
+    if detections_file is not None:
+        orders = detections_file.get("label_orders", "cyclic")
+        if orders not in LABEL_ORDERS:
+            raise CornetError(f"{args.detections}: label_orders must be one of {tuple(LABEL_ORDERS)}, got {orders!r}")
+        spacing = float(detections_file.get("spacing", DEFAULT_SPACING_MM))
+        settings = PoseSettings(spacing=spacing, label_orders=orders)
+        if "corner_noise_px" in detections_file:
+            noise = _corner_noise(detections_file["corner_noise_px"], f"{args.detections}: corner_noise_px")
+    else:
+        settings = PoseSettings.for_detector(detector)
+    if args.corner_noise is not None:
+        noise = _corner_noise(args.corner_noise, "--corner-noise")
+    if noise is not None:
+        settings = replace(settings, image_refine=replace(settings.image_refine, corner_noise_px=noise))
+    return replace(settings, max_results=args.max_poses)
+
+
+def _run_estimate(args) -> int:
     from cornet.data.bop import read_camera_file
     from cornet.detector.infer import Detections, Detector
     from cornet.io import read_image, read_json, write_json
     from cornet.pipeline import Target, run_image
-    from cornet.pose import PoseSettings
 
     image = read_image(args.image)
     camera = read_camera_file(args.camera, image.shape[1], image.shape[0])
@@ -566,18 +616,13 @@ def _run_estimate(args) -> int:
     target = Target.from_model(1, model)
     if len(target.corners) == 0:
         raise CornetError(f"{args.model}: the model has no corners; CorNet needs objects with 3D corners")
-    detector, detections = None, None
+    detector, detections, data = None, None, None
     if args.detections:
         data = read_json(args.detections, "detections file")
         detections = Detections.from_json(data, args.detections)
-        orders = data.get("label_orders", "cyclic")
-        if orders not in LABEL_ORDERS:
-            raise CornetError(f"{args.detections}: label_orders must be one of {tuple(LABEL_ORDERS)}, got {orders!r}")
-        settings = PoseSettings(spacing=float(data.get("spacing", DEFAULT_SPACING_MM)), label_orders=orders)
     else:
         detector = Detector(args.checkpoint, args.device, runtime=args.runtime)
-        settings = PoseSettings.for_detector(detector)
-    settings = replace(settings, max_results=args.max_poses)
+    settings = estimate_settings(args, data, detector)
     result = run_image(image, camera, [target], detector, detections, settings)
     poses = result.poses[1]
     write_json(
