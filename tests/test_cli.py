@@ -141,7 +141,9 @@ def test_eval_help_shows_percent_signs_once(capsys):
 
 
 def _estimate_args(**options) -> argparse.Namespace:
-    return argparse.Namespace(**{"detections": "detections.json", "corner_noise": None, "max_poses": 5, **options})
+    return argparse.Namespace(
+        **{"detections": "detections.json", "corner_noise": None, "max_poses": 5, "refine_top": None, **options}
+    )
 
 
 def test_the_corners_noise_of_estimate_comes_from_the_option_then_the_detections_file_then_the_default():
@@ -155,6 +157,16 @@ def test_the_corners_noise_of_estimate_comes_from_the_option_then_the_detections
     untold = estimate_settings(_estimate_args(), {"spacing": 20.0}, None)
     assert untold.image_refine.corner_noise_px == ImageRefineSettings().corner_noise_px
     assert chosen.max_results == 5 and chosen.spacing == 20.0
+
+
+def test_estimate_refines_as_many_poses_against_the_image_as_told_and_refuses_a_negative_count():
+    from cornet.cli import estimate_settings
+    from cornet.pose import PoseSettings
+
+    assert estimate_settings(_estimate_args(), {}, None).image_refine_top == PoseSettings().image_refine_top
+    assert estimate_settings(_estimate_args(refine_top=3), {}, None).image_refine_top == 3
+    with pytest.raises(CornetError, match=r"--refine-top.*-1"):
+        estimate_settings(_estimate_args(refine_top=-1), {}, None)
 
 
 @pytest.mark.parametrize("noise", [[-1.0, 2.0], [1.0], "3.5 9.7", [1.0, float("inf")]])

@@ -559,6 +559,12 @@ def _add_estimate(sub) -> None:
         "where the image's edges would let it drift (default: the detections file's corner_noise_px, "
         "else the shipped detector's 3.5 9.7)",
     )
+    p.add_argument(
+        "--refine-top",
+        type=int,
+        help="best-ranked poses refined against the image's edges (default: 12; 3 is about twice as fast and "
+        "finds fewer, 0 none)",
+    )
     p.add_argument("--scale", type=float, help="factor from the model file's unit to mm")
     p.add_argument("--device", default="cpu", help="cpu or cuda (default: %(default)s)")
     _add_runtime(p)
@@ -580,7 +586,7 @@ def _corner_noise(values, where: str) -> tuple[float, float]:
 def estimate_settings(args, detections_file: dict | None, detector) -> PoseSettings:
     """The pose search's settings for ``cornet estimate``: the detector's (or the detections
     file's) spacing and label orders, its corners' noise (``--corner-noise`` first, then the
-    file's ``corner_noise_px``), ``--max-poses``."""
+    file's ``corner_noise_px``), ``--max-poses``, ``--refine-top``."""
     from dataclasses import replace
 
     from cornet.corners import LABEL_ORDERS
@@ -601,6 +607,10 @@ def estimate_settings(args, detections_file: dict | None, detector) -> PoseSetti
         noise = _corner_noise(args.corner_noise, "--corner-noise")
     if noise is not None:
         settings = replace(settings, image_refine=replace(settings.image_refine, corner_noise_px=noise))
+    if args.refine_top is not None:
+        if args.refine_top < 0:
+            raise CornetError(f"--refine-top: a count of poses cannot be negative, got {args.refine_top}")
+        settings = replace(settings, image_refine_top=args.refine_top)
     return replace(settings, max_results=args.max_poses)
 
 

@@ -15,8 +15,7 @@
 4. poses behind the camera or projecting outside the image are dropped, and refined poses
    that coincide are clustered again into one;
 5. the best ``max_scored`` by inliers are rendered and scored against the image gradients;
-6. the ``image_refine_top`` best distinct ones (``image_refine_top_weak`` where no pose
-   explains more than ``weak_inliers`` detections) are refined against the image's edges
+6. the ``image_refine_top`` best distinct ones are refined against the image's edges
    (``cornet.pose.image_refine``), each kept where the image agrees better and its corners
    do not object;
 7. they are ranked by score × sqrt(inliers / most inliers), and non-maximum suppression
@@ -84,13 +83,13 @@ class PoseSettings:
     score_crop: tuple[int, int] = (160, 120)
     score_mesh_cell: float = 0.015  # × diameter: simplification of the rendered model
     orientation_score: bool = True
-    image_refine_top: int = 3  # best-ranked poses refined against the image's edges (0: none)
-    # Where no pose explains more than weak_inliers detections, the right one may rank low
-    # until the image has refined it (a single rough corner's pose is ~15° off): refine this
-    # many instead. bench/pose_noise.py (10 scenes per object): 12 instead of 3 finds
-    # 96 / 92 / 90 / 74 / 56% at its five noise levels against 98 / 94 / 82 / 72 / 56%.
-    image_refine_top_weak: int = 12
-    weak_inliers: int = 2
+    # Best-ranked distinct poses refined against the image's edges (0: none). A pose near the
+    # truth often ranks low until the image has refined it (a rough corner's pose is ~15° off,
+    # and its edges miss the image's): on the rendered protocol's scenes (seed 7, 40 images a
+    # scene, the shipped detector), 181 of 470 instances had a scored pose within 10% of the
+    # diameter, ranked anywhere from 1st to 29th of 32; refining the best 3 / 6 / 12 / all 32
+    # left 96 / 100 / 112 / 118 instances within 10%, at 1.25 / 1.38 / 1.71 / 3.0 s a search.
+    image_refine_top: int = 12
     image_refine: ImageRefineSettings = field(default_factory=ImageRefineSettings)
     # The relabellings of a detection tried ("cyclic": I, Σ1, Σ2; "any": the mirrored ones
     # too, for a detector that was trained to label corners in either handedness).
@@ -354,10 +353,7 @@ def estimate_poses(
 
     start = time.perf_counter()
     full_masks = masks_in_image(masks, windows, camera)
-    refine_count = settings.image_refine_top
-    if refine_count and refined_counts[candidates].max(initial=0) <= settings.weak_inliers:
-        refine_count = settings.image_refine_top_weak
-    top = _distinct_best(poses, ranking, refine_count, settings.cluster_angle_deg,
+    top = _distinct_best(poses, ranking, settings.image_refine_top, settings.cluster_angle_deg,
                          settings.cluster_distance * diameter)  # fmt: skip
     if len(top):
         evidence = []
