@@ -562,6 +562,7 @@ def _add_estimate(sub) -> None:
     p.add_argument(
         "--refine-top",
         type=int,
+        metavar="N",
         help="best-ranked poses refined against the image's edges (default: 12; 3 is about twice as fast and "
         "finds fewer, 0 none)",
     )
