@@ -155,7 +155,11 @@ def draw_pose(
 
 
 def label(image: np.ndarray, text: str, origin: tuple[int, int], color=(255, 255, 255)) -> np.ndarray:
-    """Text with a dark outline, readable on any background (in place)."""
-    cv2.putText(image, text, origin, cv2.FONT_HERSHEY_SIMPLEX, 0.5, (0, 0, 0), 3, cv2.LINE_AA)
+    """Text on a dark box, readable on any background (in place). A thick dark copy of the
+    text beneath it, as an outline, is drawn with wider glyph advances by this OpenCV and runs
+    off the text by up to 20 px over a line."""
+    (width, height), baseline = cv2.getTextSize(text, cv2.FONT_HERSHEY_SIMPLEX, 0.5, 1)
+    x, y = origin
+    cv2.rectangle(image, (x - 3, y - height - 3), (x + width + 3, y + baseline + 1), (0, 0, 0), cv2.FILLED)
     cv2.putText(image, text, origin, cv2.FONT_HERSHEY_SIMPLEX, 0.5, color, 1, cv2.LINE_AA)
     return image
