@@ -199,7 +199,8 @@ def test_corners_fitted_closely_do_not_refuse_a_pose_the_detectors_noise_allows_
     apexes = project(corners.apex[facing], pose, CAMERA)
     gaps = np.linalg.norm(apexes[:, None] - apexes[None], axis=2) + np.eye(len(facing)) * 1e9
     chosen = facing[np.argsort(-gaps.min(axis=1))[:count]]  # corners with no other apex near
-    assert np.sort(gaps.min(axis=1))[-count] > 20.0  # 12 px away, no other apex is near
+    # Over 20 px from any other apex: shifted 12 px, each detection still matches its own corner.
+    assert np.sort(gaps.min(axis=1))[-count] > 20.0
     control = corners.control_points(20.0)[chosen]
     image_points = project(control, pose, CAMERA)
     evidence = CornerEvidence(corners, image_points[:, 0], np.ones(count, bool), control, image_points)
