@@ -13,10 +13,12 @@ from cornet.pose.image_refine import (
     consistent_with_corners,
     contour_points,
     gauss_newton_step,
+    refine_poses_to_image,
     refine_to_image,
     refine_where_better,
     search_edges,
     search_outline_by_colour,
+    view_change,
 )
 from cornet.pose.ransac import refine_poses
 from cornet.pose.score import image_gradients, score_poses
@@ -113,6 +115,53 @@ def test_each_outline_sample_knows_how_far_the_object_runs_on_along_its_line(tle
     assert ends.sum() > 20
     assert inside(0.5 * contour.thickness).mean() > 0.9
     assert inside(contour.thickness + 2.0)[ends].mean() < 0.2  # just past the far side: background
+
+
+def test_outline_samples_moved_to_a_nearby_pose_lie_on_the_outline_rendered_there(tless_models):
+    model = tless_models[26]
+    pose = Pose(axis_angle_to_matrix([0.4, 1.0, 0.2], 1.1), np.array([10.0, 5.0, 700.0]))
+    # Rolled by 30° about the line of sight (the outline turns with the image, its directions
+    # too), then turned by 3° and shifted a little (the outline itself changes a little).
+    centre = pose.apply(np.mean(model.bounding_box, axis=0)[None])[0]
+    roll = axis_angle_to_matrix(centre / np.linalg.norm(centre), np.radians(30))
+    turn = axis_angle_to_matrix([1.0, -0.3, 0.5], np.radians(3))
+    near = Pose(turn @ roll @ pose.R, roll @ (pose.t - centre) + centre + [3.0, -2.0, 8.0])
+    stale = contour_points(model, pose, CAMERA, (240, 180), 300)
+    moved = stale.moved(near, CAMERA)
+    fresh = contour_points(model, near, CAMERA, (240, 180), 300)
+    gaps = np.linalg.norm(moved.image_points[:, None] - fresh.image_points[None], axis=2)
+    nearest = gaps.argmin(axis=1)
+    assert np.median(gaps.min(axis=1)) < 1.0  # pixels
+    agree = np.einsum("nk,nk->n", moved.normals, fresh.normals[nearest])
+    unturned = np.einsum("nk,nk->n", stale.normals, fresh.normals[nearest])
+    # (a pixel outline's directions are themselves ~10° rough: cos 10° = 0.985; cos 30° = 0.87)
+    assert np.median(agree) > 0.95 > 0.9 > np.median(unturned)
+    # Not moved, they are where they were.
+    assert np.median(np.linalg.norm(stale.image_points[:, None] - fresh.image_points[None], axis=2).min(axis=1)) > 2.0
+
+
+def test_the_view_changes_as_the_camera_moves_around_the_model_not_as_it_turns_on_its_axis(tless_models):
+    model = tless_models[26]
+    pose = Pose(axis_angle_to_matrix([0.4, 1.0, 0.2], 1.1), np.array([0.0, 0.0, 700.0]))
+    centre = pose.apply(np.mean(model.bounding_box, axis=0)[None])[0]
+    rolled = axis_angle_to_matrix(centre / np.linalg.norm(centre), np.radians(40))  # about the line of sight
+    turned = axis_angle_to_matrix([0.0, 1.0, 0.0], np.radians(5))  # about the model's centre
+    assert view_change(model, pose, Pose(rolled @ pose.R, rolled @ (pose.t - centre) + centre)) < 1e-9
+    around = Pose(turned @ pose.R, turned @ (pose.t - centre) + centre)
+    assert view_change(model, pose, around) == pytest.approx(2 * np.sin(np.radians(2.5)), rel=1e-6)
+
+
+def test_poses_refined_in_step_end_where_each_refined_alone_ends(tless_models):
+    model = tless_models[8]
+    rng = np.random.default_rng(3)
+    pose, image = _scene(model, rng)
+    gradient = image_gradients(image)
+    starts = [_perturbed(pose, rng, 4.0, 0.03, model.diameter) for _ in range(4)]
+    together = refine_poses_to_image(model, starts, gradient, CAMERA, image=image)
+    for start, result in zip(starts, together, strict=True):
+        alone = refine_to_image(model, start, gradient, CAMERA, image=image)
+        assert np.allclose(result.R, alone.R, atol=1e-9) and np.allclose(result.t, alone.t, atol=1e-6)
+        assert _error(model, result, pose) < 0.7 * _error(model, start, pose)
 
 
 def test_gauss_newton_recovers_a_small_shift_from_exact_correspondences(tless_models):

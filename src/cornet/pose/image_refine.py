@@ -20,7 +20,11 @@ One round, at the current pose:
    with Huber weights, over a 6-DOF twist of the pose.
 
 Rounds go from a wide search range to a narrow one (``ImageRefineSettings.search_px``), so
-a pose several degrees and centimetres off first moves as a whole, then settles.
+a pose several degrees and centimetres off first moves as a whole, then settles. The poses
+refined for one image go through the rounds in step (:func:`refine_poses_to_image`); a
+round may reproject the samples of the last rendering instead of rendering again, where
+the pose has hardly moved the camera around the model (``ImageRefineSettings.rerender_deg``,
+off by default).
 
 Edges fix a pose's depth only weakly (a millimetre of depth moves an outline by a fraction
 of a pixel), so a refined pose can drift where the image has misleading edges:
@@ -53,6 +57,17 @@ class ImageRefineSettings:
     # the edges: from 15° and 10% of the diameter off, 75% came back within 10% with one step,
     # 85% with three (bench/image_refine_basin.py); the rendering, not the step, is the cost.
     steps_per_round: int = 3
+    # A rendering's outline samples serve the next rounds until the camera, seen from the
+    # model, has moved by more than this angle (degrees) since it was rendered (where the
+    # outline runs depends on the camera's centre in the model's frame alone; a round that
+    # renders costs about twice one that does not); 0: every round renders. At 1° the
+    # refinement of bench/pose.py's searches took 0.51–0.54 s instead of 0.60–0.71 s, and the
+    # basin of bench/image_refine_basin.py (40 scenes) stayed as it was, but a search with
+    # precise corners (tests/test_pose.py, T-LESS 20) then ranked first a near-symmetric
+    # pose 4.4 mm off, refined from another candidate, above the exact one: the image's score
+    # prefers poses a few millimetres off the truth there, and which of them wins turns on
+    # small differences. Off until the ranking can tell them apart.
+    rerender_deg: float = 0.0
     min_lines: int = 12  # fewer usable lines than this: stop (the pose is left as it is)
     # Lines whose two sides' colours separate by at least this (the mean probability of the
     # object's colours a few pixels inside the split minus outside) are placed by colour
@@ -82,13 +97,24 @@ class ContourPoints:
     outline sample is the centre of the object's outermost pixel, half a (window) pixel
     inside the image edge; and how far the rendering runs on from each sample along its
     direction before it leaves the object (N,; full-image pixels, at most
-    ``_THICKNESS_WINDOW_PX`` window pixels): a thin part (a pin) ends within the line."""
+    ``_THICKNESS_WINDOW_PX`` window pixels): a thin part (a pin) ends within the line.
+    ``normal_tips`` (N, 3) are the model points a pixel along each direction, at its
+    sample's depth: what turns the directions with the pose (:meth:`moved`)."""
 
     model_points: np.ndarray
     image_points: np.ndarray
     normals: np.ndarray
     inset: np.ndarray
     thickness: np.ndarray
+    normal_tips: np.ndarray
+
+    def moved(self, pose: Pose, camera: Camera) -> ContourPoints:
+        """The same model points seen at a nearby ``pose``: reprojected, their directions
+        turned with them."""
+        image_points = project(self.model_points, pose, camera)
+        normals = project(self.normal_tips, pose, camera) - image_points
+        normals /= np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-12)
+        return ContourPoints(self.model_points, image_points, normals, self.inset, self.thickness, self.normal_tips)
 
 
 def contour_points(
@@ -97,7 +123,7 @@ def contour_points(
     """Sample the outline of ``model`` rendered at ``pose``, and the creases whose normals
     turn by more than ``sharp_crease`` (Sobel magnitude of the normals; none by default)."""
     windows = score_windows(model, [pose], camera, crop)
-    window = windows.cameras[0]
+    window, scale = windows.cameras[0], windows.scale[0]
     depth, normals = get_renderer().render_depth_normals([model], [pose], [window])
     depth, normals = depth[0], normals[0]
     silhouette = (depth > 0).astype(np.float32)
@@ -111,19 +137,34 @@ def contour_points(
         edges = outline | (np.hypot(*strongest_gradient(channels)) > sharp_crease)
     ys, xs = np.nonzero(edges & (depth > 0))
     if len(xs) == 0:
-        return ContourPoints(np.zeros((0, 3)), np.zeros((0, 2)), np.zeros((0, 2)), np.zeros(0), np.zeros(0))
+        empty = np.zeros((0, 3))
+        return ContourPoints(empty, np.zeros((0, 2)), np.zeros((0, 2)), np.zeros(0), np.zeros(0), empty)
     if len(xs) > max_points:  # evenly along the pixel list: deterministic, spread over the outline
         keep = np.linspace(0, len(xs) - 1, max_points).round().astype(int)
         ys, xs = ys[keep], xs[keep]
     z = depth[ys, xs].astype(np.float64)
-    rays = np.linalg.solve(window.K, np.stack([xs, ys, np.ones_like(xs)]).astype(np.float64))  # (3, N)
-    cam = (rays * z).T
-    model_points = (cam - pose.t) @ pose.R  # R^T (X_cam − t), row-wise
     direction = np.stack(strongest_gradient_at(channels, ys, xs), axis=1).astype(np.float64)
     direction /= np.maximum(np.linalg.norm(direction, axis=1, keepdims=True), 1e-12)
-    inset = np.where(outline[ys, xs], 0.5 / windows.scale[0], 0.0)
+    pixels = np.stack([xs, ys], axis=1).astype(np.float64)
+    model_points, normal_tips = (_back_project(p, z, window, pose) for p in (pixels, pixels + direction))
+    inset = np.where(outline[ys, xs], 0.5 / scale, 0.0)
     return ContourPoints(model_points, project(model_points, pose, camera), direction, inset,
-                         _thickness(depth > 0, xs, ys, direction) / windows.scale[0])  # fmt: skip
+                         _thickness(depth > 0, xs, ys, direction) / scale, normal_tips)  # fmt: skip
+
+
+def _back_project(pixels: np.ndarray, depth: np.ndarray, camera: Camera, pose: Pose) -> np.ndarray:
+    """(N, 3) model points seen at ``pixels`` (N, 2) of ``camera`` at ``depth`` (N,) mm."""
+    rays = np.linalg.solve(camera.K, np.vstack([pixels.T, np.ones(len(pixels))]))  # (3, N)
+    return ((rays * depth).T - pose.t) @ pose.R  # R^T (X_cam − t), row-wise
+
+
+def view_change(model: CadModel, rendered: Pose, pose: Pose) -> float:
+    """How far (radians, seen from the model's centre) the camera's centre in the model's
+    frame lies at ``pose`` from where it lay at ``rendered``: what decides whether the
+    model's outline still runs where it ran."""
+    centre = np.mean(model.bounding_box, axis=0)
+    before, after = (-(p.R.T @ p.t) - centre for p in (rendered, pose))
+    return float(np.linalg.norm(after - before) / max(np.linalg.norm(before), 1e-12))
 
 
 _THICKNESS_WINDOW_PX = 48
@@ -212,6 +253,7 @@ def search_outline_by_colour(
     half_range: float,
     thickness: np.ndarray | None = None,
     snap_px: float = 2.0,
+    groups: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Along each line u_i + s·n_i, |s| ≤ half_range, n_i pointing into the object (as
     :func:`contour_points` gives them), the offset where the colours turn from the
@@ -227,6 +269,8 @@ def search_outline_by_colour(
         image_points: (N, 2); normals: (N, 2) unit.
         thickness: (N,) pixels from each point to the object's far side along its line
             (``ContourPoints.thickness``); None: the object fills each inner half.
+        groups: (N,) int ≥ 0, which outline each line belongs to (the lines of several poses
+            searched at once): each group's colours are gathered apart. None: one group.
 
     Returns:
         offsets (N,) pixels, and contrasts (N,) in [0, 1]: the mean probability of the
@@ -238,10 +282,16 @@ def search_outline_by_colour(
     seen = in_image
     if thickness is not None:  # beyond its far side, a thin part's line is background again
         seen = seen & (steps[None] <= thickness[:, None])
-    bins = colour_bins(colours)
-    inside = np.bincount(bins[seen & (steps > 0)], minlength=_COLOUR_BINS**3) + 1.0  # no colour impossible
-    outside = np.bincount(bins[seen & (steps < 0)], minlength=_COLOUR_BINS**3) + 1.0
-    inside, outside = inside[bins] / inside.sum(), outside[bins] / outside.sum()
+    size = _COLOUR_BINS**3
+    groups = np.zeros(len(image_points), int) if groups is None else np.asarray(groups)
+    count = int(groups.max(initial=0)) + 1
+    bins = colour_bins(colours) + size * groups[:, None]  # (N, S), each group's bins apart
+
+    def histogram(where: np.ndarray) -> np.ndarray:
+        counts = np.bincount(bins[where], minlength=count * size).reshape(count, size) + 1.0  # no colour impossible
+        return (counts / counts.sum(axis=1, keepdims=True)).ravel()
+
+    inside, outside = histogram(seen & (steps > 0))[bins], histogram(seen & (steps < 0))[bins]
     p_object = np.where(seen, np.clip(inside / (inside + outside), 0.01, 0.99), 0.5)  # (N, S)
     # Colours both histograms hold (a grey background behind a grey part) say nothing.
     p_object = np.where(np.abs(p_object - 0.5) < _AMBIGUOUS, 0.5, p_object)
@@ -275,21 +325,44 @@ def gauss_newton_step(
     """One Huber-weighted Gauss–Newton step on the point-to-line residuals
     n_i · (π(R X_i + t) − y_i), over a twist (ω, v) about the points' centre c (camera
     frame): p ← exp(ω)(p − c) + c + v (``cornet.geometry.twist_jacobian``)."""
-    cam = pose.apply(model_points)
-    centre = cam.mean(axis=0)
+    return gauss_newton_steps([pose], model_points, targets, normals, np.zeros(len(model_points), int), camera,
+                              huber_px)[0]  # fmt: skip
+
+
+def gauss_newton_steps(
+    poses: list[Pose],
+    model_points: np.ndarray,
+    targets: np.ndarray,
+    normals: np.ndarray,
+    groups: np.ndarray,
+    camera: Camera,
+    huber_px: float,
+) -> list[Pose]:
+    """:func:`gauss_newton_step` for each of ``poses`` (G) at once, on the lines of each:
+    model points (N, 3), targets (N, 2), normals (N, 2), and ``groups`` (N,) the pose (0 … G − 1)
+    each line belongs to (every pose has some)."""
+    R = np.stack([p.R for p in poses])[groups]  # (N, 3, 3)
+    t = np.stack([p.t for p in poses])
+    cam = np.einsum("nij,nj->ni", R, model_points) + t[groups]
+    member = (groups[None] == np.arange(len(poses))[:, None]).astype(np.float64)  # (G, N)
+    centre = member @ cam / member.sum(axis=1, keepdims=True)  # (G, 3)
     residual = np.einsum("nk,nk->n", normals, project_points(cam, camera.K) - targets)
-    pixel_jacobian = twist_jacobian(cam[None], (cam - centre)[None], camera.K)[0]  # (6, 2, N)
+    pixel_jacobian = twist_jacobian(cam[None], (cam - centre[groups])[None], camera.K)[0]  # (6, 2, N)
     J = np.einsum("pkn,nk->np", pixel_jacobian, normals)  # (N, 6)
     weights = np.where(np.abs(residual) <= huber_px, 1.0, huber_px / np.maximum(np.abs(residual), 1e-12))
-    JtW = J.T * weights
-    H = JtW @ J
+    weighted = J * weights[:, None]
+    H = (member @ (weighted[:, :, None] * J[:, None, :]).reshape(-1, 36)).reshape(-1, 6, 6)
+    gradient = member @ (weighted * residual[:, None])  # (G, 6)
     # Marquardt's damping, relative to each parameter's own curvature: rotations (px/rad) and
     # depth (px/mm, small) differ by orders of magnitude, so a damping shared by all would
     # freeze the depth.
-    H += 1e-3 * np.diag(np.diag(H)) + 1e-9 * np.eye(6)
-    delta = -np.linalg.solve(H, JtW @ residual)
-    rotation = cv2.Rodrigues(delta[:3])[0]
-    return Pose(rotation @ pose.R, rotation @ (pose.t - centre) + centre + delta[3:])
+    H += 1e-3 * np.einsum("gii->gi", H)[:, :, None] * np.eye(6) + 1e-9 * np.eye(6)
+    delta = -np.linalg.solve(H, gradient[..., None])[..., 0]
+    moved = []
+    for pose, c, d in zip(poses, centre, delta, strict=True):
+        rotation = cv2.Rodrigues(d[:3])[0]
+        moved.append(Pose(rotation @ pose.R, rotation @ (pose.t - c) + c + d[3:]))
+    return moved
 
 
 def refine_to_image(
@@ -310,29 +383,71 @@ def refine_to_image(
         image: (H, W, 3) RGB uint8, the image itself: with it, outline lines whose two sides'
             colours differ are placed by colour (``settings.colour_contrast``).
     """
+    return refine_poses_to_image(model, [pose], gradient, camera, settings, image)[0]
+
+
+def refine_poses_to_image(
+    model: CadModel,
+    poses: list[Pose],
+    gradient: np.ndarray,
+    camera: Camera,
+    settings: ImageRefineSettings = ImageRefineSettings(),
+    image: np.ndarray | None = None,
+) -> list[Pose]:
+    """:func:`refine_to_image` of each of ``poses``, in step: each round searches the lines
+    of all poses at once and takes their Gauss–Newton steps together (the cost of a round
+    lay more in its many small steps than in its arithmetic). Each pose ends where it ends
+    refined alone."""
+    poses = list(poses)
+    contours: list[ContourPoints | None] = [None] * len(poses)
+    rendered = list(poses)
+    active = list(range(len(poses)))
     for half_range in settings.search_px:
-        contour = contour_points(model, pose, camera, settings.crop, settings.max_points)
-        if len(contour.model_points) < settings.min_lines:
+        stale = [k for k in active if contours[k] is None
+                 or view_change(model, rendered[k], poses[k]) > np.radians(settings.rerender_deg)]  # fmt: skip
+        for k in stale:
+            contours[k] = contour_points(model, poses[k], camera, settings.crop, settings.max_points)
+            rendered[k] = poses[k]
+        for k in active:
+            if k not in stale:
+                contours[k] = contours[k].moved(poses[k], camera)
+        active = [k for k in active if len(contours[k].model_points) >= settings.min_lines]  # too few: stop there
+        if not active:
             break
-        offsets, strength = search_edges(gradient, contour.image_points, contour.normals, half_range)
-        # Lines whose best edge is weak against the others' carry no evidence.
-        found = strength > 0.3 * np.percentile(strength, 75) if strength.any() else strength > 0
+        lines = [contours[k] for k in active]
+        groups = np.repeat(np.arange(len(active)), [len(c.model_points) for c in lines])
+        points = np.concatenate([c.image_points for c in lines])
+        normals = np.concatenate([c.normals for c in lines])
+        inset = np.concatenate([c.inset for c in lines])
+        offsets, strength = search_edges(gradient, points, normals, half_range)
+        # Lines whose best edge is weak against the others' (of the same pose) carry no evidence.
+        found = np.zeros(len(points), bool)
+        for g in range(len(active)):
+            own = groups == g
+            if strength[own].any():
+                found[own] = strength[own] > 0.3 * np.percentile(strength[own], 75)
         if image is not None and settings.colour_contrast is not None:
             by_colour, contrast = search_outline_by_colour(
-                image, gradient, contour.image_points, contour.normals, half_range, contour.thickness
-            )
-            separated = (contrast >= settings.colour_contrast) & (contour.inset > 0)  # outline, not creases
+                image, gradient, points, normals, half_range, np.concatenate([c.thickness for c in lines]),
+                groups=groups,
+            )  # fmt: skip
+            separated = (contrast >= settings.colour_contrast) & (inset > 0)  # outline, not creases
             offsets = np.where(separated, by_colour, offsets)
             found |= separated
-        if found.sum() < settings.min_lines:
+        targets = points + (offsets + inset)[:, None] * normals
+        enough = np.bincount(groups[found], minlength=len(active)) >= settings.min_lines  # too few: stop there
+        use = found & enough[groups]
+        active = [k for k, e in zip(active, enough, strict=True) if e]
+        if not active:
             break
-        targets = contour.image_points + (offsets + contour.inset)[:, None] * contour.normals
-        targets = targets[found]
+        model_points = np.concatenate([c.model_points for c in lines])[use]
+        renumbered = (np.cumsum(enough) - 1)[groups[use]]
         for _ in range(settings.steps_per_round):
-            pose = gauss_newton_step(
-                pose, contour.model_points[found], targets, contour.normals[found], camera, settings.huber_px
-            )
-    return pose
+            moved = gauss_newton_steps([poses[k] for k in active], model_points, targets[use], normals[use],
+                                       renumbered, camera, settings.huber_px)  # fmt: skip
+            for k, pose in zip(active, moved, strict=True):
+                poses[k] = pose
+    return poses
 
 
 # χ² with 6 degrees of freedom (a pose), 95%: how much worse a pose may explain the detected
@@ -462,7 +577,7 @@ def refine_where_better(
     Returns:
         the poses (N,), their scores (N,), and which were replaced (N,) bool.
     """
-    moved = [refine_to_image(model, pose, gradient, camera, settings, image) for pose in poses]
+    moved = refine_poses_to_image(model, poses, gradient, camera, settings, image)
     moved_scores, _, _ = score_poses(scoring_model or model, moved, image, camera, crop, orientation, gradient)
     better = moved_scores > np.asarray(scores)
     for k, (start, end) in enumerate(zip(poses, moved, strict=True)):
