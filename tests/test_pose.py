@@ -11,7 +11,8 @@ from cornet.errors import CornetError
 from cornet.eval.metrics import add_symmetric
 from cornet.geometry import Camera, GeometryError, Pose, axis_angle_to_matrix, project, random_rotation, rotation_angle
 from cornet.pose import PoseSettings, estimate_poses
-from cornet.pose.image_refine import ImageRefineSettings
+from cornet.pose.estimate import _one_per_instance
+from cornet.pose.image_refine import ImageRefineSettings, apex_cost
 from cornet.pose.ransac import Hypotheses, Matches, MatchRule, match_detections, point_weights, refine_poses
 from cornet.pose.score import score_poses
 from cornet.pose.simulate import facing_corners, noisy_detections, object_box, outlier_detections
@@ -260,6 +261,27 @@ def test_batched_refinement_converges_every_pose_and_ignores_points_of_weight_ze
                         image_points[:2], weights[:2], CAMERA)  # fmt: skip
     assert np.all(np.isfinite(R)) and np.all(np.isfinite(t))
     assert np.linalg.norm(t[1] - truths[1].t) < 0.01
+
+
+def test_between_poses_of_one_instance_that_the_image_ranks_alike_the_corners_decide():
+    masks = np.zeros((3, 40, 60), bool)
+    masks[:2, 5:25, 5:25] = True  # poses 0 and 1: one instance
+    masks[2, 10:30, 35:55] = True  # pose 2: another
+    corner_cost = np.array([40.0, 3.0, 10.0])
+    settings = PoseSettings()
+    assert _one_per_instance(np.array([0.77, 0.75, 0.6]), masks, settings, corner_cost) == [1, 2]
+    # ranked apart by more than the image's uncertainty, or without the corners: the ranking
+    assert _one_per_instance(np.array([0.77, 0.70, 0.6]), masks, settings, corner_cost) == [0, 2]
+    assert _one_per_instance(np.array([0.77, 0.75, 0.6]), masks, settings, None) == [0, 2]
+
+
+def test_the_corner_cost_grows_with_the_distance_of_the_apexes_and_counts_each_detection_at_most_nine(tless_models):
+    model = tless_models[26]
+    corners = extract_corners(model)
+    pose = Pose(axis_angle_to_matrix([0.3, 1.0, 0.2], 1.0), np.array([0.0, 0.0, 700.0]))
+    detected = project(corners.apex[facing_corners(corners, pose)], pose, CAMERA)
+    costs = [apex_cost(corners, detected, Pose(pose.R, pose.t + [dx, 0.0, 0.0]), CAMERA, 2.0) for dx in (0, 1, 3, 300)]
+    assert costs[0] < 1e-9 < costs[1] < costs[2] < costs[3] == pytest.approx(9.0 * len(detected))
 
 
 def test_same_input_same_output(tless_models):

@@ -20,7 +20,8 @@
    do not object;
 7. they are ranked by score × sqrt(inliers / most inliers), and non-maximum suppression
    between poses whose renderings overlap (IoU > ``nms_iou``) keeps several instances of
-   the object, each once.
+   the object, each once: of an instance's poses ranked within ``tie_margin`` of its best,
+   the one whose projected apexes explain the detected ones best.
 """
 
 from __future__ import annotations
@@ -35,7 +36,7 @@ from cornet.errors import CornetError
 from cornet.eval.metrics import mask_iou
 from cornet.geometry import Camera, Pose, rotation_angle
 from cornet.mesh import CadModel
-from cornet.pose.image_refine import CornerEvidence, ImageRefineSettings, refine_where_better
+from cornet.pose.image_refine import CornerEvidence, ImageRefineSettings, apex_cost, refine_where_better
 from cornet.pose.ransac import (
     Hypotheses,
     MatchRule,
@@ -79,6 +80,13 @@ class PoseSettings:
     max_scored: int = 32
     max_scored_single: int = 160
     nms_iou: float = 0.5
+    # Poses of one instance (renderings overlapping by more than nms_iou) whose ranking is
+    # within this of the best one's are more than the image can tell apart (refined against
+    # it, a pose a few millimetres off the truth, or a near-symmetric one, scores up to ~0.03
+    # above the truth): the one whose projected apexes explain the detected ones best wins
+    # (a truncated quadratic over all detections, in units of the corners' noise,
+    # ImageRefineSettings.corner_noise_px). None: the ranking alone.
+    tie_margin: float | None = 0.03
     max_results: int = 10
     score_crop: tuple[int, int] = (160, 120)
     score_mesh_cell: float = 0.015  # × diameter: simplification of the rendered model
@@ -220,6 +228,35 @@ def _distinct_best(poses: list[Pose], ranking: np.ndarray, count: int, angle_deg
         if not any(near):
             chosen.append(int(k))
     return np.array(chosen, int)
+
+
+def _one_per_instance(
+    ranking: np.ndarray, masks: np.ndarray, settings: PoseSettings, corner_cost: np.ndarray | None
+) -> list[int]:
+    """Non-maximum suppression: the indices of the best-ranked poses (N,) whose silhouettes
+    ``masks`` (N, h, w) overlap no better one's by more than ``settings.nms_iou``; where
+    ``corner_cost`` (N,) is given, each instance's pose is the one of least cost among its
+    poses ranked within ``settings.tie_margin`` of its best."""
+    def overlap(a: int, b: int) -> bool:
+        return mask_iou(masks[a], masks[b]) > settings.nms_iou
+
+    order = [int(k) for k in np.argsort(-ranking, kind="stable")]
+    chosen: list[int] = []
+    passed_over = np.zeros(len(ranking), bool)  # another pose of an instance already chosen
+    for k in order:
+        if len(chosen) >= settings.max_results:
+            break
+        if passed_over[k] or any(overlap(k, c) for c in chosen):
+            continue
+        best = k
+        if corner_cost is not None:
+            same = [j for j in order if j != k and not passed_over[j] and overlap(k, j)]
+            passed_over[same] = True
+            tied = [k] + [j for j in same if ranking[j] >= ranking[k] - settings.tie_margin
+                          and not any(overlap(j, c) for c in chosen)]  # fmt: skip
+            best = min(tied, key=lambda j: (corner_cost[j], -ranking[j]))
+        chosen.append(best)
+    return chosen
 
 
 def estimate_poses(
@@ -382,14 +419,11 @@ def estimate_poses(
     times.image_refinement += time.perf_counter() - start
 
     start = time.perf_counter()
-    order = np.argsort(-ranking, kind="stable")
-    chosen: list[int] = []
-    for k in order:
-        if len(chosen) >= settings.max_results:
-            break
-        overlaps = [mask_iou(full_masks[k], full_masks[c]) for c in chosen]
-        if all(o <= settings.nms_iou for o in overlaps):
-            chosen.append(int(k))
+    fit = None
+    if settings.tie_margin is not None:
+        sigma = settings.image_refine.corner_noise_px[0]
+        fit = np.array([apex_cost(corners, detected[:, 0], pose, camera, sigma) for pose in poses])
+    chosen = _one_per_instance(ranking, full_masks, settings, fit)
     times.scoring += time.perf_counter() - start
 
     results = []

@@ -23,8 +23,7 @@ Rounds go from a wide search range to a narrow one (``ImageRefineSettings.search
 a pose several degrees and centimetres off first moves as a whole, then settles. The poses
 refined for one image go through the rounds in step (:func:`refine_poses_to_image`); a
 round may reproject the samples of the last rendering instead of rendering again, where
-the pose has hardly moved the camera around the model (``ImageRefineSettings.rerender_deg``,
-off by default).
+the pose has hardly moved the camera around the model (``ImageRefineSettings.rerender_deg``).
 
 Edges fix a pose's depth only weakly (a millimetre of depth moves an outline by a fraction
 of a pixel), so a refined pose can drift where the image has misleading edges:
@@ -61,13 +60,13 @@ class ImageRefineSettings:
     # model, has moved by more than this angle (degrees) since it was rendered (where the
     # outline runs depends on the camera's centre in the model's frame alone; a round that
     # renders costs about twice one that does not); 0: every round renders. At 1° the
-    # refinement of bench/pose.py's searches took 0.51–0.54 s instead of 0.60–0.71 s, and the
-    # basin of bench/image_refine_basin.py (40 scenes) stayed as it was, but a search with
-    # precise corners (tests/test_pose.py, T-LESS 20) then ranked first a near-symmetric
-    # pose 4.4 mm off, refined from another candidate, above the exact one: the image's score
-    # prefers poses a few millimetres off the truth there, and which of them wins turns on
-    # small differences. Off until the ranking can tell them apart.
-    rerender_deg: float = 0.0
+    # refinement of bench/pose.py's searches (30 corners × 40 detections) took 0.38–0.59 s
+    # instead of 0.55–0.72 s, runs alternating; the basin of bench/image_refine_basin.py (40
+    # scenes) stayed as it was, and of the protocol's 470 instances (see
+    # PoseSettings.image_refine_top) 112 ended within 10% against 113 at 0° (both with
+    # PoseSettings.tie_margin). At 2–4° the refinement from a pose 6° off drifted in depth on
+    # some scenes (tests/test_image_refine.py).
+    rerender_deg: float = 1.0
     min_lines: int = 12  # fewer usable lines than this: stop (the pose is left as it is)
     # Lines whose two sides' colours separate by at least this (the mean probability of the
     # object's colours a few pixels inside the split minus outside) are placed by colour
@@ -483,16 +482,28 @@ class CornerEvidence:
     def apex_errors(self, pose: Pose, camera: Camera) -> np.ndarray:
         """(D,) pixels from each detected apex to the nearest CAD apex that faces the camera
         under ``pose`` (inf where none does)."""
-        facing = facing_corners(self.corners, pose, cosine=0.0)
-        if not len(facing):
-            return np.full(len(self.detected), np.inf)
-        projected = project(self.corners.apex[facing], pose, camera)
-        return np.linalg.norm(self.detected[:, None] - projected[None], axis=2).min(axis=1)
+        return apex_errors(self.corners, self.detected, pose, camera)
 
     def arm_errors(self, pose: Pose, camera: Camera) -> np.ndarray:
         """(M, 6) pixels from each inlier's six other control points to their matched CAD points."""
         projected = project(self.model_points[:, 1:].reshape(-1, 3), pose, camera).reshape(-1, 6, 2)
         return np.linalg.norm(projected - self.image_points[:, 1:], axis=2)
+
+
+def apex_errors(corners: Corners, detected: np.ndarray, pose: Pose, camera: Camera) -> np.ndarray:
+    """(D,) pixels from each detected apex (D, 2) to the nearest apex of ``corners`` that faces
+    the camera under ``pose`` (inf where none does)."""
+    facing = facing_corners(corners, pose, cosine=0.0)
+    if not len(facing):
+        return np.full(len(detected), np.inf)
+    projected = project(corners.apex[facing], pose, camera)
+    return np.linalg.norm(detected[:, None] - projected[None], axis=2).min(axis=1)
+
+
+def apex_cost(corners: Corners, detected: np.ndarray, pose: Pose, camera: Camera, sigma: float) -> float:
+    """How badly ``pose`` explains the detected apexes (D, 2): Σ min(e²/σ², 9) over all of
+    them (MSAC), e from :func:`apex_errors`."""
+    return float(np.sum(np.minimum((apex_errors(corners, detected, pose, camera) / sigma) ** 2, _TRUNCATION)))
 
 
 def _noise(errors: np.ndarray, least: float) -> float:
