@@ -503,7 +503,12 @@ def apex_errors(corners: Corners, detected: np.ndarray, pose: Pose, camera: Came
 def apex_cost(corners: Corners, detected: np.ndarray, pose: Pose, camera: Camera, sigma: float) -> float:
     """How badly ``pose`` explains the detected apexes (D, 2): Σ min(e²/σ², 9) over all of
     them (MSAC), e from :func:`apex_errors`."""
-    return float(np.sum(np.minimum((apex_errors(corners, detected, pose, camera) / sigma) ** 2, _TRUNCATION)))
+    return _msac(apex_errors(corners, detected, pose, camera), sigma)
+
+
+def _msac(errors: np.ndarray, sigma: float) -> float:
+    """Σ min(e²/σ², 9) over ``errors`` (N,) pixels: each counts at most as an outlier."""
+    return float(np.sum(np.minimum((errors / sigma) ** 2, _TRUNCATION)))
 
 
 def _noise(errors: np.ndarray, least: float) -> float:
@@ -548,11 +553,7 @@ def consistent_with_corners(
     if not inliers.any():
         return True
     sigma = _noise(before[inliers], least_noise[0])
-
-    def msac(errors: np.ndarray) -> float:
-        return float(np.sum(np.minimum((errors / sigma) ** 2, _TRUNCATION)))
-
-    growth = msac(evidence.apex_errors(end, camera)) - msac(before)
+    growth = _msac(evidence.apex_errors(end, camera), sigma) - _msac(before, sigma)
     if len(evidence.model_points) >= _CORNERS_FOR_ARM_NOISE:
         arms_before = evidence.arm_errors(start, camera)
         arm_sigma = _noise(arms_before, least_noise[1])
