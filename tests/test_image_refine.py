@@ -12,7 +12,7 @@ from cornet.pose.image_refine import (
     CornerEvidence,
     consistent_with_corners,
     contour_points,
-    gauss_newton_step,
+    gauss_newton_steps,
     refine_poses_to_image,
     refine_to_image,
     refine_where_better,
@@ -175,7 +175,8 @@ def test_gauss_newton_recovers_a_small_shift_from_exact_correspondences(tless_mo
         moved = contour_points(model, current, CAMERA, (240, 180), 300)
         truth = pose.apply(moved.model_points)
         targets = truth[:, :2] / truth[:, 2:] * [CAMERA.fx, CAMERA.fy] + [CAMERA.cx, CAMERA.cy]
-        current = gauss_newton_step(current, moved.model_points, targets, moved.normals, CAMERA, 1e9)
+        one_pose = np.zeros(len(targets), int)
+        (current,) = gauss_newton_steps([current], moved.model_points, targets, moved.normals, one_pose, CAMERA, 1e9)
     assert _error(model, current, pose) < 0.1 * _error(model, start, pose)
 
 

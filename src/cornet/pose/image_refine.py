@@ -313,21 +313,6 @@ def search_outline_by_colour(
     return offsets + np.where(strength > 0, snapped, 0.0), np.clip(contrast, 0.0, 1.0)
 
 
-def gauss_newton_step(
-    pose: Pose,
-    model_points: np.ndarray,
-    targets: np.ndarray,
-    normals: np.ndarray,
-    camera: Camera,
-    huber_px: float,
-) -> Pose:
-    """One Huber-weighted Gauss–Newton step on the point-to-line residuals
-    n_i · (π(R X_i + t) − y_i), over a twist (ω, v) about the points' centre c (camera
-    frame): p ← exp(ω)(p − c) + c + v (``cornet.geometry.twist_jacobian``)."""
-    return gauss_newton_steps([pose], model_points, targets, normals, np.zeros(len(model_points), int), camera,
-                              huber_px)[0]  # fmt: skip
-
-
 def gauss_newton_steps(
     poses: list[Pose],
     model_points: np.ndarray,
@@ -337,9 +322,14 @@ def gauss_newton_steps(
     camera: Camera,
     huber_px: float,
 ) -> list[Pose]:
-    """:func:`gauss_newton_step` for each of ``poses`` (G) at once, on the lines of each:
-    model points (N, 3), targets (N, 2), normals (N, 2), and ``groups`` (N,) the pose (0 … G − 1)
-    each line belongs to (every pose has some)."""
+    """One Huber-weighted Gauss–Newton step for each of ``poses`` (G) at once, on the
+    point-to-line residuals n_i · (π(R X_i + t) − y_i) of its lines, over a twist (ω, v) about
+    their centre c (camera frame): p ← exp(ω)(p − c) + c + v (``cornet.geometry.twist_jacobian``).
+
+    Args:
+        model_points: (N, 3) X_i; targets: (N, 2) y_i; normals: (N, 2) n_i.
+        groups: (N,) the pose (0 … G − 1) each line belongs to; every pose has some.
+    """
     R = np.stack([p.R for p in poses])[groups]  # (N, 3, 3)
     t = np.stack([p.t for p in poses])
     cam = np.einsum("nij,nj->ni", R, model_points) + t[groups]
