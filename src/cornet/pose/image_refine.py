@@ -333,15 +333,14 @@ def gauss_newton_steps(
     R = np.stack([p.R for p in poses])[groups]  # (N, 3, 3)
     t = np.stack([p.t for p in poses])
     cam = np.einsum("nij,nj->ni", R, model_points) + t[groups]
-    member = (groups[None] == np.arange(len(poses))[:, None]).astype(np.float64)  # (G, N)
-    centre = member @ cam / member.sum(axis=1, keepdims=True)  # (G, 3)
+    centre = _sum_by_group(cam, groups, len(poses)) / np.bincount(groups, minlength=len(poses))[:, None]  # (G, 3)
     residual = np.einsum("nk,nk->n", normals, project_points(cam, camera.K) - targets)
     pixel_jacobian = twist_jacobian(cam[None], (cam - centre[groups])[None], camera.K)[0]  # (6, 2, N)
     J = np.einsum("pkn,nk->np", pixel_jacobian, normals)  # (N, 6)
     weights = np.where(np.abs(residual) <= huber_px, 1.0, huber_px / np.maximum(np.abs(residual), 1e-12))
     weighted = J * weights[:, None]
-    H = (member @ (weighted[:, :, None] * J[:, None, :]).reshape(-1, 36)).reshape(-1, 6, 6)
-    gradient = member @ (weighted * residual[:, None])  # (G, 6)
+    H = _sum_by_group(weighted[:, :, None] * J[:, None, :], groups, len(poses))  # (G, 6, 6)
+    gradient = _sum_by_group(weighted * residual[:, None], groups, len(poses))  # (G, 6)
     # Marquardt's damping, relative to each parameter's own curvature: rotations (px/rad) and
     # depth (px/mm, small) differ by orders of magnitude, so a damping shared by all would
     # freeze the depth.
@@ -352,6 +351,15 @@ def gauss_newton_steps(
         rotation = cv2.Rodrigues(d[:3])[0]
         moved.append(Pose(rotation @ pose.R, rotation @ (pose.t - c) + c + d[3:]))
     return moved
+
+
+def _sum_by_group(values: np.ndarray, groups: np.ndarray, count: int) -> np.ndarray:
+    """(count, ...) sums of ``values`` (N, ...) over each group (N,). Not a product with a
+    one-hot matrix: BLAS's threads, two in each of the evaluation's two processes, made the
+    search 30% slower there (``cornet eval``, 1.91 s against 1.47 s a search)."""
+    sums = np.zeros((count, *values.shape[1:]))
+    np.add.at(sums, groups, values)
+    return sums
 
 
 def refine_to_image(
