@@ -199,7 +199,9 @@ def test_crops_keep_corners_whose_apex_and_most_of_the_box_are_inside():
     assert np.allclose(shifted[0], [5, 5, 45, 45])
 
 
-def test_shipped_detector_finds_the_corners_of_a_rendered_box_where_they_are():
+@pytest.fixture(scope="module")
+def rendered_box():
+    """A box on a noise floor, rendered; the shipped detector; the labels of its corners."""
     from cornet.corners import extract_corners
     from cornet.detector.infer import Detector
     from cornet.geometry import Camera, Pose, look_at
@@ -220,15 +222,31 @@ def test_shipped_detector_finds_the_corners_of_a_rendered_box_where_they_are():
     labels = label_corners(
         extract_corners(box), detector.spacing, pose, camera, out.depth, out.instance, 0, out.silhouettes[0], 3.0
     )
+    return out.rgb, detector, labels
+
+
+def test_shipped_detector_finds_the_corners_of_a_rendered_box_where_they_are(rendered_box):
+    rgb, detector, labels = rendered_box
     truth = labels.points[labels.positive, 0]
     # Seen from above a vertical edge, the box shows the faces right, front and top: the four
     # corners where two or three of them meet face the camera; the three on the outline do not.
     assert len(truth) == 4
-    detections = detector.detect(out.rgb)
+    detections = detector.detect(rgb)
     distances = np.linalg.norm(truth[:, None] - detections.points[None, :, 0], axis=2).min(axis=1)
     found = distances < 8.0
     assert found.sum() >= 3  # measured: 3 of the 4 above the default score threshold
     assert np.median(distances[found]) < 4.0  # measured: 2.1 px
+
+
+def test_the_point_branch_alone_on_given_boxes_gives_what_detection_gives_on_its_own(rendered_box):
+    rgb, detector, labels = rendered_box
+    detections = detector.detect(rgb)
+    assert np.allclose(detector.points_in_boxes(rgb, detections.boxes), detections.points, atol=1e-3)
+    # On the labels' boxes the apexes land on the labelled ones.
+    truth = labels.points[labels.positive]
+    points = detector.points_in_boxes(rgb, labels.box[labels.positive])
+    assert points.shape == truth.shape
+    assert np.median(np.linalg.norm(points[:, 0] - truth[:, 0], axis=1)) < 4.0
 
 
 def test_corners_that_coincide_in_the_image_are_labelled_once():

@@ -9,7 +9,7 @@ import numpy as np
 import torch
 
 from cornet.detector.checkpoint import detector_config, load_model
-from cornet.detector.model import DetectorConfig, image_to_tensor
+from cornet.detector.model import DetectorConfig, decode_points, image_to_tensor
 from cornet.errors import CornetError
 
 DEFAULT_CHECKPOINT = Path(__file__).resolve().parents[1] / "assets" / "detector.pt"
@@ -137,3 +137,18 @@ class Detector:
 
     def detect(self, image: np.ndarray) -> Detections:
         return self.detect_batch([image])[0]
+
+    @torch.no_grad()
+    def points_in_boxes(self, image: np.ndarray, boxes: np.ndarray) -> np.ndarray:
+        """The control-point branch alone on given boxes (N, 4) [x0, y0, x1, y1] of an RGB uint8
+        image: points (N, 7, 2), pixels. What the branch makes of a box, whatever the box head
+        would have proposed (``bench/point_branch.py`` gives it the labels' boxes)."""
+        if self.runtime != "torch":
+            raise CornetError("points_in_boxes needs the torch runtime: the ONNX graph takes no boxes")
+        if image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8:
+            raise CornetError(f"expected an RGB uint8 image (H, W, 3), got {image.dtype} {image.shape}")
+        boxes = torch.as_tensor(np.asarray(boxes, np.float32).reshape(-1, 4), device=self.device)
+        batch, _ = self.model.transform([image_to_tensor(image).to(self.device)])
+        features = self.model.backbone(batch.tensors)
+        codes = self.model.roi_heads.point_codes(features, [boxes], batch.image_sizes)
+        return decode_points(codes, boxes).float().cpu().numpy()

@@ -227,7 +227,7 @@ class CornerRoIHeads(RoIHeads):
         self.point_rois_per_image = point_rois_per_image
         self.label_orders = label_orders
 
-    def _point_codes(self, features, boxes: list[torch.Tensor], image_shapes) -> torch.Tensor:
+    def point_codes(self, features, boxes: list[torch.Tensor], image_shapes) -> torch.Tensor:
         """Codes (N, 7, 2) relative to ``boxes`` (concatenated over images)."""
         scale = self.point_head.pool_scale
         pooled_boxes = [grow_boxes(b, scale) for b in boxes] if scale != 1.0 else boxes
@@ -251,7 +251,7 @@ class CornerRoIHeads(RoIHeads):
                     positive = positive[keep]
                 positive_boxes.append(boxes[positive])
                 positive_points.append(target["control_points"][matched[positive]])
-            codes = self._point_codes(features, positive_boxes, image_shapes)
+            codes = self.point_codes(features, positive_boxes, image_shapes)
             wanted = encode_points(torch.cat(positive_points), torch.cat(positive_boxes))
             loss_points = control_point_loss(codes, wanted, self.label_orders) if len(wanted) else codes.sum() * 0.0
             losses = {
@@ -262,7 +262,7 @@ class CornerRoIHeads(RoIHeads):
             return [], losses
 
         boxes, scores, labels = self.postprocess_detections(class_logits, box_regression, proposals, image_shapes)
-        codes = self._point_codes(features, boxes, image_shapes)
+        codes = self.point_codes(features, boxes, image_shapes)
         # Shapes, not len(): an ONNX trace keeps shapes symbolic and would freeze a len().
         points = decode_points(codes, torch.cat(boxes)).split([b.shape[0] for b in boxes])
         result = [
