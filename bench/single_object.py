@@ -1,6 +1,6 @@
 """The whole pipeline on clean scenes of one unseen object: how often is it found?
 
-    python bench/single_object.py [--scenes 12] [--checkpoint PT] [--score-threshold 0.3]
+    python bench/single_object.py [--scenes 12] [--checkpoint PT] [--refiner PT] [--score-threshold 0.3]
                                   [--label-orders cyclic|any]
 
 For each of the T-LESS objects 7, 8, 20, 26, 29 (never seen in training), renders
@@ -53,13 +53,14 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--scenes", type=int, default=12, help="scenes per object")
     parser.add_argument("--checkpoint", help="detector checkpoint (default: the shipped one)")
+    parser.add_argument("--refiner", help="point refiner checkpoint (cornet train-refiner; default: none)")
     parser.add_argument("--score-threshold", type=float, default=0.3)
     parser.add_argument(
         "--label-orders", choices=sorted(LABEL_ORDERS), help="relabellings the search tries (default: the detector's)"
     )
     args = parser.parse_args()
     warnings.simplefilter("ignore", MeshWarning)
-    detector = Detector(args.checkpoint, score_threshold=args.score_threshold)
+    detector = Detector(args.checkpoint, score_threshold=args.score_threshold, refiner=args.refiner)
     settings = replace(PoseSettings.for_detector(detector), label_orders=args.label_orders or detector.label_orders)
     print(f"pose search tries the {settings.label_orders} orders")
     print(f"{'object':>6} {'found':>6} {'ceiling':>7} {'corner recall':>13} {'point error px':>14}")

@@ -1,6 +1,6 @@
 """CorNet's T-LESS protocol (Table 1) on rendered test scenes, end to end.
 
-    python scripts/tless_protocol.py --out results/protocol [--images 20] [--checkpoint PT]
+    python scripts/tless_protocol.py --out results/protocol [--images 20] [--checkpoint PT] [--refiner PT]
 
 1. renders one test scene per T-LESS test scene of the paper (02 ... 15), with its target
    objects (7, 8, 20, 26, 29: never seen in training) among training objects and clutter,
@@ -29,6 +29,7 @@ def main() -> int:
     parser.add_argument("--seed", type=int, default=2019, help="scene seed (default: %(default)s)")
     parser.add_argument("--workers", type=int, default=2, help="processes (default: %(default)s)")
     parser.add_argument("--checkpoint", help="detector checkpoint (default: the shipped one)")
+    parser.add_argument("--refiner", help="point refiner checkpoint (cornet train-refiner; default: none)")
     args = parser.parse_args()
     out = Path(args.out)
     dataset = out / "dataset"
@@ -41,6 +42,8 @@ def main() -> int:
                "--dataset-name", "tless", "--points", "sampled"]  # fmt: skip
     if args.checkpoint:
         command += ["--checkpoint", args.checkpoint]
+    if args.refiner:
+        command += ["--refiner", args.refiner]
     return cornet(command)
 
 

@@ -394,3 +394,23 @@ def test_evaluation_gives_the_figures_and_the_breakdown_of_every_labelled_positi
     assert result.breakdown[0].positives == positives
     assert sum(row.positives for row in result.breakdown[1:4]) == positives  # visible groups partition
     assert sum(row.positives for row in result.breakdown[4:]) == positives  # so do the distance groups
+
+
+def test_evaluation_measures_a_refiners_points_when_given_one(tiny_dataset):
+    from cornet.detector.infer import DEFAULT_CHECKPOINT
+
+    class Moved:  # moves every control point by 5 px, as a refiner replaces them
+        def refine(self, image, points):
+            return points + np.array([3.0, 4.0])
+
+    class Kept:
+        def refine(self, image, points):
+            return points
+
+    model, _ = load_model(DEFAULT_CHECKPOINT)
+    samples, _ = read_corner_samples(tiny_dataset)
+    plain = evaluate(model, samples, "cpu").figures
+    assert evaluate(model, samples, "cpu", refiner=Kept()).figures == plain
+    moved = evaluate(model, samples, "cpu", refiner=Moved()).figures
+    assert moved["ap50"] == plain["ap50"]  # the boxes stay the detector's
+    assert moved["apex_error_median"] > plain["apex_error_median"] + 2

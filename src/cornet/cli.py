@@ -380,6 +380,7 @@ def _add_train(sub) -> None:
     p.add_argument("--init", help="start from this checkpoint's weights where they fit (fine-tuning)")
     p.add_argument("--eval-only", action="store_true", help="evaluate --checkpoint on the --val sets and stop")
     p.add_argument("--checkpoint", help="checkpoint for --eval-only (default: the shipped detector)")
+    p.add_argument("--refiner", help="with --eval-only: a point refiner (cornet train-refiner) after the detector")
     p.set_defaults(run=_run_train)
 
 
@@ -397,6 +398,14 @@ def _run_train(args) -> int:
         model, payload = load_model(checkpoint, args.device)
         orders = payload["config"].get("label_orders", "cyclic")
         print(f"{checkpoint}: step {payload.get('step', '?')}, spacing {payload['spacing']} mm, label orders {orders}")
+        refiner = None
+        if args.refiner:
+            from cornet.detector.checkpoint import load_refiner
+
+            refiner, refined = load_refiner(args.refiner, args.device)
+            if refined["spacing"] != payload["spacing"] or refiner.config.label_orders != orders:
+                raise CornetError(f"{args.refiner}: spacing or label orders differ from {checkpoint}'s")
+            print(f"{args.refiner}: step {refined.get('step', '?')}, its control points replace the detector's")
         tables = []
         print("| set | corners | AP50 | recall | median point error (px) | p90 point error (px) |")
         print("|---|---|---|---|---|---|")
@@ -404,7 +413,7 @@ def _run_train(args) -> int:
             samples, spacing = read_corner_samples(path)
             if spacing != payload["spacing"]:
                 raise CornetError(f"{path}: spacing {spacing} mm, the checkpoint's is {payload['spacing']} mm")
-            result = evaluate(model, samples, args.device, args.val_images)
+            result = evaluate(model, samples, args.device, args.val_images, refiner)
             f = result.figures
             print(
                 f"| {Path(path).name} | {int(f['corners'])} | {f['ap50']:.3f} | {f['recall']:.3f} | "
@@ -419,6 +428,8 @@ def _run_train(args) -> int:
         return 0
     from cornet.detector.train import TrainSettings, train
 
+    if args.refiner:
+        raise CornetError("--refiner goes with --eval-only; a refiner is trained by `cornet train-refiner`")
     if not args.data or not args.out:
         raise CornetError("training needs --data and --out (or --eval-only)")
     settings = TrainSettings(
@@ -453,6 +464,63 @@ def _run_train(args) -> int:
     if os.environ.get("RANK", "0") == "0":  # under torchrun, rank 0 wrote the run folder
         print(f"{args.out}: checkpoints last.pt (resume) and detector.pt (ship); curves.png")
     return 0
+
+
+def _add_train_refiner(sub) -> None:
+    p = sub.add_parser(
+        "train-refiner",
+        help="train the point refiner: control points read again from a patch around each detected apex",
+        description=(
+            "Train the second stage of the control points (cornet.detector.refiner) on apex-centred, "
+            "freely turned patches of a dataset written by `cornet synth`. Resumable (--resume), logs "
+            "RUN/train_log.csv and RUN/val_log.csv (7-point error and arm angle on the --val sets); "
+            "RUN/refiner.pt is the file to pass as --refiner."
+        ),
+    )
+    p.add_argument("--data", required=True, help="training dataset (from cornet synth)")
+    p.add_argument("--out", required=True, help="run folder, e.g. runs/NAME")
+    p.add_argument("--val", action="append", default=[], help="validation dataset (repeatable)")
+    p.add_argument("--resume", action="store_true", help="continue the run in --out from its last.pt")
+    p.add_argument("--device", default="cpu", help="cpu or cuda (default: %(default)s)")
+    for name, value, help_text in _REFINER_OPTIONS:
+        p.add_argument(f"--{name.replace('_', '-')}", type=type(value), default=value,
+                       help=f"{help_text} (default: %(default)s)")  # fmt: skip
+    p.set_defaults(run=_run_train_refiner)
+
+
+# RefinerTrainSettings' fields the command line sets, with their defaults (written out, as for
+# `cornet train`, so that parsing the command line does not import torch).
+_REFINER_OPTIONS = (
+    ("steps", 20000, "total optimisation steps"),
+    ("images_per_step", 4, "images whose patches make a step"),
+    ("patches_per_image", 12, "labelled corners taken from each image"),
+    ("lr", 5e-4, "AdamW learning rate"),
+    ("apex_jitter_px", 3.0, "σ of the apex noise the patches are centred with, px"),
+    ("seed", 0, "data order and augmentation seed"),
+    ("checkpoint_every", 250, "steps between checkpoints"),
+    ("val_every", 1000, "steps between validations"),
+    ("val_images", 30, "images per validation set"),
+    ("workers", 1, "data-loading processes"),
+    ("threads", 2, "torch CPU threads"),
+)
+
+
+def _run_train_refiner(args) -> int:
+    from cornet.detector.refiner_train import RefinerTrainSettings, train_refiner
+
+    settings = RefinerTrainSettings(data=args.data, out=args.out, val=tuple(args.val), device=args.device,
+                                    **{name: getattr(args, name) for name, _, _ in _REFINER_OPTIONS})  # fmt: skip
+    train_refiner(settings, resume=args.resume)
+    print(f"{args.out}: checkpoints last.pt (resume) and refiner.pt (--refiner)")
+    return 0
+
+
+def _add_refiner(p) -> None:
+    p.add_argument(
+        "--refiner",
+        help="point refiner checkpoint (cornet train-refiner): each detection's control points read again "
+        "from a patch around its apex (default: none)",
+    )
 
 
 def _add_runtime(p) -> None:
@@ -503,6 +571,7 @@ def _add_detect(sub) -> None:
     p.add_argument("--score", type=float, default=0.3, help="minimum score (default: %(default)s)")
     p.add_argument("--device", default="cpu", help="cpu or cuda (default: %(default)s)")
     _add_runtime(p)
+    _add_refiner(p)
     p.set_defaults(run=_run_detect)
 
 
@@ -511,7 +580,8 @@ def _run_detect(args) -> int:
     from cornet.io import read_image, write_json
 
     image = read_image(args.image)
-    detector = Detector(args.checkpoint, args.device, score_threshold=args.score, runtime=args.runtime)
+    detector = Detector(args.checkpoint, args.device, score_threshold=args.score, runtime=args.runtime,
+                        refiner=args.refiner)  # fmt: skip
     start = time.perf_counter()
     detections = detector.detect(image)
     elapsed = time.perf_counter() - start
@@ -569,6 +639,7 @@ def _add_estimate(sub) -> None:
     p.add_argument("--scale", type=float, help="factor from the model file's unit to mm")
     p.add_argument("--device", default="cpu", help="cpu or cuda (default: %(default)s)")
     _add_runtime(p)
+    _add_refiner(p)
     p.set_defaults(run=_run_estimate)
 
 
@@ -632,7 +703,7 @@ def _run_estimate(args) -> int:
         data = read_json(args.detections, "detections file")
         detections = Detections.from_json(data, args.detections)
     else:
-        detector = Detector(args.checkpoint, args.device, runtime=args.runtime)
+        detector = Detector(args.checkpoint, args.device, runtime=args.runtime, refiner=args.refiner)
     settings = estimate_settings(args, data, detector)
     result = run_image(image, camera, [target], detector, detections, settings)
     poses = result.poses[1]
@@ -731,6 +802,7 @@ def _add_eval(sub) -> None:
     p.add_argument("--min-visib", type=float, default=0.1, help="skip instances less visible (default: %(default)s)")
     p.add_argument("--device", default="cpu", help="cpu or cuda (default: %(default)s)")
     _add_runtime(p)
+    _add_refiner(p)
     p.set_defaults(run=_run_eval)
 
 
@@ -767,7 +839,8 @@ def _run_eval(args) -> int:
         targets = parse_targets(args.targets) if args.targets else list(PAPER_TARGETS)
         tasks = image_tasks(dataset, targets, args.max_images)
         entries = run_evaluation(
-            dataset, tasks, out, args.checkpoint, args.workers, args.device, runtime=args.runtime, ray=args.ray
+            dataset, tasks, out, args.checkpoint, args.workers, args.device, runtime=args.runtime, ray=args.ray,
+            refiner=args.refiner,
         )
         estimates = estimates_of(entries)
         csv_path = write_results(out / f"cornet_{dataset.root.name}-{args.split}.csv", estimates)
@@ -865,6 +938,7 @@ _SUBCOMMANDS = [
     _add_info,
     _add_synth,
     _add_train,
+    _add_train_refiner,
     _add_detect,
     _add_export,
     _add_estimate,

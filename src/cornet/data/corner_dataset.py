@@ -15,6 +15,7 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset
 
+from cornet.detector.refiner import extract_patches, patch_transforms, patches_to_tensor, points_to_codes
 from cornet.io import InputError, read_image, read_json
 
 SCENE_CORNERS_FORMAT = "cornet-scene-corners/1"
@@ -190,3 +191,55 @@ class CornerTrainingSet(Dataset):
 def collate(batch):
     images, targets = zip(*batch, strict=True)
     return list(images), list(targets)
+
+
+class PatchTrainingSet(Dataset):
+    """Apex-centred patches for ``cornet.detector.refiner``: item ``index`` is up to
+    ``per_image`` labelled corners of image ``index``, each as a ``size``-pixel patch centred
+    on its apex moved by Gaussian noise of ``apex_jitter_px`` (the detector's apex error),
+    turned by a uniform angle (which turns its labels with it), after photometric
+    augmentation of the whole image. Returns (patches (K, S, S, 3) uint8, codes (K, 7, 2)).
+    """
+
+    def __init__(
+        self,
+        samples: list[CornerSample],
+        size: int = 96,
+        per_image: int = 12,
+        apex_jitter_px: float = 3.0,
+        seed: int = 0,
+        augment: bool = True,
+    ):
+        self.samples = samples
+        self.size = size
+        self.per_image = per_image
+        self.apex_jitter_px = apex_jitter_px
+        self.seed = seed
+        self.augment = augment
+        self.epoch = 0
+
+    def __len__(self) -> int:
+        return len(self.samples)
+
+    def __getitem__(self, index: int) -> tuple[np.ndarray, np.ndarray]:
+        sample = self.samples[index]
+        rng = np.random.default_rng([self.seed, self.epoch, index])
+        if len(sample.points) == 0:
+            return np.zeros((0, self.size, self.size, 3), np.uint8), np.zeros((0, 7, 2), np.float32)
+        image = read_image(sample.rgb_path)
+        if self.augment:
+            image = augment_photometric(image, rng)
+        chosen = rng.choice(len(sample.points), min(self.per_image, len(sample.points)), replace=False)
+        points = sample.points[chosen].astype(np.float64)
+        centres = points[:, 0] + rng.normal(0.0, self.apex_jitter_px, (len(chosen), 2))
+        angles = rng.uniform(0.0, 2 * np.pi, len(chosen)) if self.augment else np.zeros(len(chosen))
+        transforms = patch_transforms(centres, angles, self.size)
+        codes = points_to_codes(points, transforms, self.size).astype(np.float32)
+        return extract_patches(image, transforms, self.size), codes
+
+
+def collate_patches(batch):
+    """Items of :class:`PatchTrainingSet` → (patches (N, 3, S, S) normalised, codes (N, 7, 2))."""
+    patches = np.concatenate([p for p, _ in batch])
+    codes = np.concatenate([c for _, c in batch])
+    return patches_to_tensor(patches), torch.from_numpy(codes)

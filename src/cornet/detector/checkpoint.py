@@ -1,4 +1,5 @@
-"""Detector checkpoints: weights, architecture, control-point spacing, input size, version.
+"""Checkpoints of the detector and of the point refiner: weights, architecture, control-point
+spacing, version.
 
 Files are plain ``torch.save`` dicts of tensors, numbers and strings, read back with
 ``torch.load(weights_only=True)``: nothing in them is unpickled as code.
@@ -14,10 +15,12 @@ import torch
 
 from cornet import __version__
 from cornet.detector.model import DetectorConfig, build_model
+from cornet.detector.refiner import PointRefiner, RefinerConfig
 from cornet.errors import CornetError
 from cornet.io import write_bytes
 
 CHECKPOINT_FORMAT = "cornet-detector/1"
+REFINER_FORMAT = "cornet-refiner/1"
 
 
 class CheckpointError(CornetError, ValueError):
@@ -49,8 +52,8 @@ def save_checkpoint(
     return write_bytes(path, buffer.getvalue())
 
 
-def read_checkpoint(path: str | Path, map_location: str = "cpu") -> dict:
-    """The checkpoint's dict, checked for format; raises CheckpointError with the reason."""
+def read_checkpoint(path: str | Path, map_location: str = "cpu", expected: str = CHECKPOINT_FORMAT) -> dict:
+    """The checkpoint's dict, checked for format (``expected``); raises CheckpointError with the reason."""
     path = Path(path)
     if not path.is_file():
         raise CheckpointError(f"{path}: no such checkpoint file")
@@ -59,22 +62,54 @@ def read_checkpoint(path: str | Path, map_location: str = "cpu") -> dict:
     except Exception as error:  # torch raises several types for truncated or foreign files
         raise CheckpointError(f"{path}: not a readable checkpoint ({type(error).__name__}: {error})") from None
     if not isinstance(payload, dict) or "format" not in payload:
-        raise CheckpointError(f"{path}: not a cornet detector checkpoint (no format field)")
-    if payload["format"] != CHECKPOINT_FORMAT:
+        raise CheckpointError(f"{path}: not a cornet checkpoint (no format field)")
+    if payload["format"] != expected:
         raise CheckpointError(
             f"{path}: checkpoint format {payload['format']!r} (cornet {payload.get('cornet_version', '?')}); "
-            f"this cornet {__version__} reads {CHECKPOINT_FORMAT!r}"
+            f"this cornet {__version__} reads {expected!r} here"
         )
     return payload
 
 
-def detector_config(payload: dict) -> DetectorConfig:
-    fields = {f.name for f in dataclasses.fields(DetectorConfig)}
+def _config(payload: dict, kind):
+    fields = {f.name for f in dataclasses.fields(kind)}
     raw = payload["config"]
     unknown = set(raw) - fields
     if unknown:
         raise CheckpointError(f"checkpoint has unknown architecture fields {sorted(unknown)}")
-    return DetectorConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in raw.items()})
+    return kind(**{k: tuple(v) if isinstance(v, list) else v for k, v in raw.items()})
+
+
+def detector_config(payload: dict) -> DetectorConfig:
+    return _config(payload, DetectorConfig)
+
+
+def save_refiner(path: str | Path, model: PointRefiner, spacing: float, half: bool = False, **extra) -> Path:
+    """Write a point refiner's checkpoint atomically; ``extra`` holds training state."""
+    state = {k: (v.half() if half and v.is_floating_point() else v) for k, v in model.state_dict().items()}
+    payload = {
+        "format": REFINER_FORMAT,
+        "cornet_version": __version__,
+        "config": dataclasses.asdict(model.config),
+        "spacing": float(spacing),
+        "model": state,
+        **extra,
+    }
+    buffer = io.BytesIO()
+    torch.save(payload, buffer)
+    return write_bytes(path, buffer.getvalue())
+
+
+def load_refiner(path: str | Path, device: str = "cpu") -> tuple[PointRefiner, dict]:
+    """The point refiner of a checkpoint, in eval mode and float32, and the checkpoint's dict."""
+    payload = read_checkpoint(path, expected=REFINER_FORMAT)
+    model = PointRefiner(_config(payload, RefinerConfig), pretrained=False)
+    state = {k: v.float() if v.is_floating_point() else v for k, v in payload["model"].items()}
+    try:
+        model.load_state_dict(state)
+    except RuntimeError as error:
+        raise CheckpointError(f"{path}: weights do not fit the stored architecture ({error})") from None
+    return model.to(device).eval(), payload
 
 
 def load_model(

@@ -79,6 +79,10 @@ class Detector:
     ``checkpoint`` may then be an ``.onnx`` file from ``cornet export --onnx``, or a ``.pt``
     checkpoint, exported once into the user's cache. The graph holds the NMS threshold of
     its export.
+
+    ``refiner``: a point refiner's checkpoint (``cornet train-refiner``); each detection's
+    control points are then read again from a patch centred on its apex
+    (``cornet.detector.refiner``).
     """
 
     def __init__(
@@ -88,6 +92,7 @@ class Detector:
         score_threshold: float = 0.3,
         nms_threshold: float = DetectorConfig.nms_threshold,
         runtime: str = "torch",
+        refiner: str | Path | None = None,
     ):
         path = Path(checkpoint) if checkpoint else DEFAULT_CHECKPOINT
         if runtime not in RUNTIMES:
@@ -114,6 +119,21 @@ class Detector:
         self.runtime = runtime
         self.checkpoint = path
         self.score_threshold = score_threshold
+        self.refiner = None
+        if refiner:
+            from cornet.detector.checkpoint import load_refiner
+
+            self.refiner, refiner_payload = load_refiner(refiner, device)
+            if float(refiner_payload["spacing"]) != self.spacing:
+                raise CornetError(
+                    f"{refiner}: a refiner for control points {refiner_payload['spacing']} mm apart, "
+                    f"the detector's are {self.spacing} mm apart"
+                )
+            if self.refiner.config.label_orders != self.label_orders:
+                raise CornetError(
+                    f"{refiner}: trained on {self.refiner.config.label_orders} label orders, "
+                    f"the detector on {self.label_orders}"
+                )
 
     @torch.no_grad()
     def detect_batch(self, images: list[np.ndarray]) -> list[Detections]:
@@ -124,7 +144,7 @@ class Detector:
         tensors = [image_to_tensor(image).to(self.device) for image in images]
         outputs = self.model(tensors)
         results = []
-        for out in outputs:
+        for image, out in zip(images, outputs, strict=True):
             scores = out["scores"].float().cpu().numpy()
             order = np.argsort(-scores, kind="stable")
             detections = Detections(
@@ -132,7 +152,11 @@ class Detector:
                 scores[order],
                 out["control_points"].float().cpu().numpy()[order],
             )
-            results.append(detections.above(self.score_threshold))
+            detections = detections.above(self.score_threshold)
+            if self.refiner is not None:
+                detections = Detections(detections.boxes, detections.scores,
+                                        self.refiner.refine(image, detections.points))  # fmt: skip
+            results.append(detections)
         return results
 
     def detect(self, image: np.ndarray) -> Detections:

@@ -66,7 +66,7 @@ class TrainSettings:
     init: str = ""  # a checkpoint whose weights start the run where they fit (fine-tuning)
 
 
-def _learning_rate_factor(step: int, settings: TrainSettings) -> float:
+def learning_rate_factor(step: int, settings: TrainSettings) -> float:
     if step < settings.warmup_steps:
         return (step + 1) / settings.warmup_steps
     progress = min(1.0, (step - settings.warmup_steps) / max(1, settings.steps - settings.warmup_steps))
@@ -85,10 +85,15 @@ class Evaluation:
 
 @torch.no_grad()
 def evaluate(
-    model: torch.nn.Module, samples: list[CornerSample], device: str, max_images: int | None = None
+    model: torch.nn.Module,
+    samples: list[CornerSample],
+    device: str,
+    max_images: int | None = None,
+    refiner: torch.nn.Module | None = None,
 ) -> Evaluation:
     """Detection figures of ``model`` on whole images of ``samples``, its control points
-    measured under the relabellings its loss forgave."""
+    measured under the relabellings its loss forgave; with a ``refiner``
+    (``cornet.detector.refiner.PointRefiner``), the points it reads at each detection."""
     was_training = model.training
     model.eval()
     orders = model.roi_heads.label_orders
@@ -97,10 +102,13 @@ def evaluate(
     chosen = samples[:max_images] if max_images else samples
     for start in range(0, len(chosen), 2):
         batch = chosen[start : start + 2]
-        outputs = model([image_to_tensor(read_image(s.rgb_path)).to(device) for s in batch])
-        for sample, out in zip(batch, outputs, strict=True):
+        images = [read_image(s.rgb_path) for s in batch]
+        outputs = model([image_to_tensor(image).to(device) for image in images])
+        for sample, image, out in zip(batch, images, outputs, strict=True):
             boxes, scores = out["boxes"].cpu().numpy(), out["scores"].cpu().numpy()
             points = out["control_points"].cpu().numpy()
+            if refiner is not None:
+                points = refiner.refine(image, points)
             tally.add(boxes, scores, points, sample.boxes, sample.points)
             breakdown.add(scores, points, sample.points, sample.visible)
     model.train(was_training)
@@ -117,7 +125,7 @@ def evaluate(
     return Evaluation(figures, rows)
 
 
-def _append_csv(path: Path, row: dict) -> None:
+def append_csv(path: Path, row: dict) -> None:
     new = not path.exists()
     with path.open("a", newline="") as stream:
         writer = csv.DictWriter(stream, fieldnames=list(row))
@@ -126,7 +134,7 @@ def _append_csv(path: Path, row: dict) -> None:
         writer.writerow(row)
 
 
-def _truncate_log(path: Path, step: int) -> None:
+def truncate_log(path: Path, step: int) -> None:
     """Drop the rows of a training log after ``step`` (written, then lost with a killed run)."""
     if not path.exists():
         return
@@ -205,7 +213,7 @@ def plot_curves(run: Path) -> Path | None:
     return path
 
 
-class _StopFlag:
+class StopFlag:
     """Turns SIGINT/SIGTERM into a request to save and stop after the current step."""
 
     def __init__(self) -> None:
@@ -310,7 +318,7 @@ def _train(settings: TrainSettings, resume: bool, progress: bool, ranks: distrib
         run.mkdir(parents=True, exist_ok=True)
         write_json(settings_path, dataclasses.asdict(settings))
         if resume:
-            _truncate_log(run / "train_log.csv", step)  # steps after last.pt are done again
+            truncate_log(run / "train_log.csv", step)  # steps after last.pt are done again
 
     dataset = CornerTrainingSet(samples, crop=settings.crop, seed=settings.seed)
     images_per_step = settings.batch_size * ranks.world
@@ -336,7 +344,7 @@ def _train(settings: TrainSettings, resume: bool, progress: bool, ranks: distrib
         figures = {}
         for name, val_samples in val_sets.items():
             result = evaluate(model, val_samples, device, settings.val_images).figures
-            _append_csv(
+            append_csv(
                 run / "val_log.csv",
                 {"step": step, "set": name, **{k: round(v, 4) for k, v in result.items()}},
             )
@@ -357,7 +365,7 @@ def _train(settings: TrainSettings, resume: bool, progress: bool, ranks: distrib
     figures: dict = {}
     started = time.perf_counter()
     stop = False
-    with _StopFlag() as flag:
+    with StopFlag() as flag:
         while step < settings.steps and not stop:
             epoch, offset = divmod(step, steps_per_epoch)
             dataset.epoch = epoch
@@ -376,7 +384,7 @@ def _train(settings: TrainSettings, resume: bool, progress: bool, ranks: distrib
                 generator=torch.Generator().manual_seed(settings.seed * 1_000_003 + epoch),
             )
             for images, targets in loader:
-                factor = _learning_rate_factor(step, settings)
+                factor = learning_rate_factor(step, settings)
                 for group in optimizer.param_groups:
                     group["lr"] = settings.lr * factor
                 images = [i.to(device) for i in images]
@@ -404,7 +412,7 @@ def _train(settings: TrainSettings, resume: bool, progress: bool, ranks: distrib
                         "lr": settings.lr * factor,
                         **{name: round(value, 5) for name, value in values.items()},
                     }
-                    _append_csv(run / "train_log.csv", row)
+                    append_csv(run / "train_log.csv", row)
                 if bar:
                     bar.update(1)
                     bar.set_postfix(loss=f"{values['loss']:.3f}", points=f"{values['loss_points']:.3f}")

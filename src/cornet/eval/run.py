@@ -108,7 +108,8 @@ _STATE: dict = {}
 
 
 def _init_worker(
-    root: str, split: str, checkpoint: str | None, obj_ids: tuple[int, ...], device: str, runtime: str
+    root: str, split: str, checkpoint: str | None, obj_ids: tuple[int, ...], device: str, runtime: str,
+    refiner: str | None = None,
 ) -> None:
     import warnings
 
@@ -121,7 +122,7 @@ def _init_worker(
     torch.set_num_threads(1)  # one core per worker
     dataset = BopDataset(root, split)
     _STATE["dataset"] = dataset
-    _STATE["detector"] = Detector(checkpoint, device, runtime=runtime)
+    _STATE["detector"] = Detector(checkpoint, device, runtime=runtime, refiner=refiner)
     _STATE["targets"] = {i: Target.from_model(i, dataset.model(i)) for i in obj_ids}
 
 
@@ -164,6 +165,7 @@ def run_evaluation(
     progress: bool = True,
     runtime: str = "torch",
     ray: str | None = None,
+    refiner: str | None = None,
 ) -> list[dict]:
     """Process every task not yet in OUT/estimates.jsonl, in ``workers`` processes or on the
     Ray cluster ``ray`` (``cornet.parallel.run_tasks``); returns all entries of the tasks."""
@@ -179,7 +181,8 @@ def run_evaluation(
         checkpoint = str(cached_export(checkpoint or DEFAULT_CHECKPOINT))  # once, not in every worker
     # Absolute paths: a Ray worker does not start in this directory.
     checkpoint = str(Path(checkpoint).resolve()) if checkpoint else None
-    init = (str(Path(dataset.root).resolve()), dataset.split, checkpoint, obj_ids, device, runtime)
+    refiner = str(Path(refiner).resolve()) if refiner else None
+    init = (str(Path(dataset.root).resolve()), dataset.split, checkpoint, obj_ids, device, runtime, refiner)
     bar = None
     if progress:
         from tqdm import tqdm

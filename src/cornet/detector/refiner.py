@@ -1,0 +1,138 @@
+"""A second stage for the control points: a network of its own on full-resolution image
+patches centred on each detected apex (as Crivellaro et al., 2018, predicted the 7 points).
+
+The detector's point branch reads a corner from pooled features at stride 8 and finds its
+apex to ~4 px but its arms' directions to ~16° (``bench/point_branch.py``): on the labels'
+own boxes it is still 13 px off, and heads trained on its frozen features stop there. A
+patch is cheap to learn from (dozens per rendered image, each turned freely in the image
+plane, which turns its labels with it), so a CPU-hour gives the refiner far more corners
+than the detector sees.
+
+A patch is ``size`` × ``size`` pixels of the image, turned by an angle about its centre
+(an affine map ``A`` (2, 3) from image to patch pixels); the refiner predicts the 7 points
+in *codes*: patch pixels relative to the patch centre, divided by half the size.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from cornet.detector.model import NUM_POINTS
+
+IMAGENET_MEAN = np.array([0.485, 0.456, 0.406], np.float32) * 255
+IMAGENET_STD = np.array([0.229, 0.224, 0.225], np.float32) * 255
+
+
+@dataclass(frozen=True)
+class RefinerConfig:
+    """The architecture; stored in every refiner checkpoint."""
+
+    patch: int = 96  # pixels; a corner's arms at 0.5–1 m span 20–50 px about its apex
+    hidden: int = 512
+    label_orders: str = "cyclic"
+
+
+def patch_transforms(centres: np.ndarray, angles: np.ndarray, size: int) -> np.ndarray:
+    """Affine maps (N, 2, 3) from image pixels to the pixels of ``size``-pixel patches centred
+    on ``centres`` (N, 2) and turned by ``angles`` (N,) radians (counter-clockwise as seen)."""
+    cos, sin = np.cos(angles), np.sin(angles)
+    # Image y points down, so a turn seen counter-clockwise is [[c, s], [-s, c]] in pixels.
+    rotation = np.stack([np.stack([cos, sin], axis=-1), np.stack([-sin, cos], axis=-1)], axis=-2)  # (N, 2, 2)
+    offset = size / 2 - np.einsum("nij,nj->ni", rotation, np.asarray(centres, np.float64))
+    return np.concatenate([rotation, offset[..., None]], axis=2)
+
+
+def apply_transforms(transforms: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """Points (N, K, 2) mapped by affine maps (N, 2, 3)."""
+    return np.einsum("nij,nkj->nki", transforms[:, :, :2], points) + transforms[:, None, :, 2]
+
+
+def invert_transforms(transforms: np.ndarray) -> np.ndarray:
+    """The inverse affine maps (N, 2, 3)."""
+    inverse = np.linalg.inv(transforms[:, :, :2])
+    return np.concatenate([inverse, -np.einsum("nij,nj->ni", inverse, transforms[:, :, 2])[..., None]], axis=2)
+
+
+def extract_patches(image: np.ndarray, transforms: np.ndarray, size: int) -> np.ndarray:
+    """Patches (N, size, size, 3) uint8 of an RGB image under affine maps (N, 2, 3); pixels
+    beyond the image mirror it (a corner near the border keeps plausible surroundings)."""
+    out = np.empty((len(transforms), size, size, 3), np.uint8)
+    for k, transform in enumerate(transforms):
+        out[k] = cv2.warpAffine(image, transform, (size, size), flags=cv2.INTER_LINEAR,
+                                borderMode=cv2.BORDER_REFLECT_101)  # fmt: skip
+    return out
+
+
+def patches_to_tensor(patches: np.ndarray) -> torch.Tensor:
+    """RGB uint8 patches (N, S, S, 3) → normalised float tensor (N, 3, S, S)."""
+    normalised = (patches.astype(np.float32) - IMAGENET_MEAN) / IMAGENET_STD
+    return torch.from_numpy(normalised).permute(0, 3, 1, 2).contiguous()
+
+
+def points_to_codes(points: np.ndarray, transforms: np.ndarray, size: int) -> np.ndarray:
+    """Image points (N, 7, 2) → codes (N, 7, 2) of their patches."""
+    return (apply_transforms(transforms, points) - size / 2) / (size / 2)
+
+
+def codes_to_points(codes: np.ndarray, transforms: np.ndarray, size: int) -> np.ndarray:
+    """Inverse of :func:`points_to_codes`."""
+    return apply_transforms(invert_transforms(transforms), codes * (size / 2) + size / 2)
+
+
+class PointRefiner(nn.Module):
+    """Patches (N, 3, S, S) → codes (N, 7, 2): EfficientNet-Lite0's first stages (ImageNet
+    weights from the PyPI wheel, batch norms frozen) to strides 8 and 16, the stride-8 map
+    brought to 16 by a convolution, both flattened into two fully connected layers."""
+
+    def __init__(self, config: RefinerConfig = RefinerConfig(), pretrained: bool = True) -> None:
+        super().__init__()
+        import timm
+        from timm.layers import freeze_batch_norm_2d
+
+        from cornet.detector.backbone import efficientnet_lite0_imagenet_state
+
+        if config.patch % 16:
+            raise ValueError(f"the patch size must be a multiple of 16, got {config.patch}")
+        body = timm.create_model("efficientnet_lite0", pretrained=False, features_only=True, out_indices=(2, 3))
+        if pretrained:
+            body.load_state_dict(efficientnet_lite0_imagenet_state(), strict=False)
+        self.body = freeze_batch_norm_2d(body)
+        fine, coarse = self.body.feature_info.channels()
+        self.down = nn.Conv2d(fine, 64, 3, stride=2, padding=1)
+        cells = (config.patch // 16) ** 2
+        self.fc1 = nn.Linear((64 + coarse) * cells, config.hidden)
+        self.fc2 = nn.Linear(config.hidden, 2 * NUM_POINTS)
+        nn.init.normal_(self.fc2.weight, std=0.001)
+        nn.init.zeros_(self.fc2.bias)
+        self.config = config
+
+    def forward(self, patches: torch.Tensor) -> torch.Tensor:
+        fine, coarse = self.body(patches)
+        features = torch.cat([F.relu(self.down(fine)), coarse], dim=1)
+        return self.fc2(F.relu(self.fc1(features.flatten(1)))).view(-1, NUM_POINTS, 2)
+
+    @torch.no_grad()
+    def refine(self, image: np.ndarray, points: np.ndarray, batch: int = 64) -> np.ndarray:
+        """New control points (N, 7, 2) for detections ``points`` (N, 7, 2) of an RGB uint8
+        image: each read from an upright patch centred on the detection's apex."""
+        if len(points) == 0:
+            return np.zeros((0, NUM_POINTS, 2))
+        size = self.config.patch
+        transforms = patch_transforms(points[:, 0], np.zeros(len(points)), size)
+        codes = []
+        for start in range(0, len(points), batch):
+            chunk = extract_patches(image, transforms[start : start + batch], size)
+            device = next(self.parameters()).device
+            codes.append(self(patches_to_tensor(chunk).to(device)).float().cpu().numpy())
+        return codes_to_points(np.concatenate(codes).astype(np.float64), transforms, size)
+
+
+def config_dict(config: RefinerConfig) -> dict:
+    return dataclasses.asdict(config)

@@ -1,0 +1,176 @@
+"""The point refiner: patch geometry, labels that turn with their patches, training, checkpoints."""
+
+from __future__ import annotations
+
+import signal
+import subprocess
+import sys
+import time
+
+import cv2
+import numpy as np
+import pytest
+import torch
+
+from cornet.assets import TLESS_MODELS
+from cornet.data.corner_dataset import CornerSample, PatchTrainingSet, collate_patches
+from cornet.detector.checkpoint import CheckpointError, load_refiner, read_checkpoint, save_refiner
+from cornet.detector.model import control_point_loss
+from cornet.detector.refiner import (
+    PointRefiner,
+    RefinerConfig,
+    codes_to_points,
+    extract_patches,
+    patch_transforms,
+    points_to_codes,
+)
+from cornet.errors import CornetError
+from cornet.io import write_image
+from cornet.synth.dataset import SynthJob, synthesize
+from cornet.synth.scene import SceneSettings
+
+
+def test_codes_map_back_to_the_same_image_points_under_any_turn():
+    rng = np.random.default_rng(0)
+    points = rng.uniform(100, 400, (5, 7, 2))
+    transforms = patch_transforms(points[:, 0], rng.uniform(0, 2 * np.pi, 5), 96)
+    codes = points_to_codes(points, transforms, 96)
+    assert np.allclose(codes[:, 0], 0.0, atol=1e-12)  # patches centred on the apexes
+    assert np.allclose(codes_to_points(codes, transforms, 96), points)
+    # A turn keeps distances: the arms keep their lengths in the patch.
+    arms = np.linalg.norm(points[:, 1:] - points[:, :1], axis=2)
+    assert np.allclose(np.linalg.norm(codes[:, 1:] - codes[:, :1], axis=2) * 48, arms)
+
+
+def _dot_image(points: np.ndarray) -> np.ndarray:
+    image = np.zeros((300, 400, 3), np.uint8)
+    for k, (x, y) in enumerate(points):
+        cv2.circle(image, (round(float(x)), round(float(y))), 2, (255, 20 * k, 0), -1)
+    return image
+
+
+def test_a_turned_patch_shows_each_labelled_point_where_its_code_says(tmp_path):
+    points = np.array([[200, 150], [225, 140], [190, 125], [185, 170], [175, 160], [210, 175], [215, 130]], float)
+    path = tmp_path / "dots.png"
+    write_image(path, _dot_image(points))
+    sample = CornerSample(path, np.zeros((1, 4), np.float32), points[None].astype(np.float32),
+                          np.ones(1, np.int64), np.ones(1, np.float32))  # fmt: skip
+    data = PatchTrainingSet([sample], size=96, per_image=1, apex_jitter_px=4.0, seed=3, augment=False)
+    for epoch in range(3):
+        data.epoch = epoch
+        patches, codes = data[0]
+        found = patches[0][..., 0] > 128
+        for code in codes[0]:
+            x, y = np.round(code * 48 + 48).astype(int)
+            assert found[y, x], f"no dot at the code's pixel {x, y}"
+    # Turned (augment on: photometric changes and a random turn), the dots follow the codes.
+    turned = PatchTrainingSet([sample], size=96, per_image=1, apex_jitter_px=4.0, seed=3)
+    patches, codes = turned[0]
+    red = patches[0][..., 0].astype(float)
+    assert not np.allclose(codes[0, 1:], data[0][1][0, 1:], atol=0.05)  # it did turn
+    for code in codes[0]:
+        x, y = np.round(code * 48 + 48).astype(int)
+        assert red[y - 1 : y + 2, x - 1 : x + 2].max() > np.median(red) + 40
+
+
+def test_patches_beyond_the_image_mirror_it_and_keep_their_size():
+    image = np.random.default_rng(1).integers(0, 255, (50, 60, 3)).astype(np.uint8)
+    patches = extract_patches(image, patch_transforms(np.array([[2.0, 3.0]]), np.zeros(1), 32), 32)
+    assert patches.shape == (1, 32, 32, 3)
+    assert np.array_equal(patches[0, 16, 16], image[3, 2])
+
+
+@pytest.fixture(scope="module")
+def tiny_dataset(tmp_path_factory):
+    out = tmp_path_factory.mktemp("refiner") / "data"
+    job = SynthJob(SceneSettings(objects=(19, 25, 27), instances=(3, 4), primitives=(0, 0)), images=4, seed=11)
+    synthesize(out, job, TLESS_MODELS, workers=1, progress=False)
+    return out
+
+
+def test_the_refiner_learns_a_few_patches_by_heart(tiny_dataset):
+    from cornet.data.corner_dataset import read_corner_samples
+
+    torch.manual_seed(0)
+    samples, _ = read_corner_samples(tiny_dataset)
+    patches, codes = collate_patches([PatchTrainingSet(samples, size=64, per_image=4, seed=1)[i] for i in range(2)])
+    model = PointRefiner(RefinerConfig(patch=64))
+    optimizer = torch.optim.AdamW([p for p in model.parameters() if p.requires_grad], lr=1e-3)
+    losses = []
+    for _ in range(40):
+        loss = control_point_loss(model(patches), codes)
+        optimizer.zero_grad()
+        loss.backward()
+        optimizer.step()
+        losses.append(loss.item())
+    assert losses[-1] < 0.3 * losses[0], losses[::8]
+
+
+_TRAIN_SCRIPT = """
+import sys
+from cornet.detector.refiner_train import RefinerTrainSettings, train_refiner
+
+settings = RefinerTrainSettings(
+    data=sys.argv[1], out=sys.argv[2], steps=8, images_per_step=1, patches_per_image=4, patch=64,
+    checkpoint_every=2, val_every=10_000, workers=1, threads=1, seed=5,
+)
+train_refiner(settings, resume=len(sys.argv) > 3, progress=False)
+"""
+
+
+def _logged_steps(run) -> int:
+    log = run / "train_log.csv"
+    return max(0, len(log.read_text().splitlines()) - 1) if log.exists() else 0
+
+
+def test_refiner_training_killed_with_sigkill_and_resumed_ends_with_the_same_weights(tiny_dataset, tmp_path):
+    whole, killed = tmp_path / "whole", tmp_path / "killed"
+    subprocess.run([sys.executable, "-c", _TRAIN_SCRIPT, str(tiny_dataset), str(whole)], check=True)
+    process = subprocess.Popen([sys.executable, "-c", _TRAIN_SCRIPT, str(tiny_dataset), str(killed)])
+    deadline = time.monotonic() + 300
+    while _logged_steps(killed) < 3 and process.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.02)
+    process.send_signal(signal.SIGKILL)
+    process.wait()
+    stopped_at = int(read_checkpoint(killed / "last.pt", expected="cornet-refiner/1")["step"])
+    assert 2 <= stopped_at < 8, "the run was not killed part way"
+    subprocess.run([sys.executable, "-c", _TRAIN_SCRIPT, str(tiny_dataset), str(killed), "--resume"], check=True)
+
+    original = read_checkpoint(whole / "last.pt", expected="cornet-refiner/1")
+    resumed = read_checkpoint(killed / "last.pt", expected="cornet-refiner/1")
+    assert original["step"] == resumed["step"] == 8
+    for name, tensor in original["model"].items():
+        assert torch.equal(tensor, resumed["model"][name]), name
+    steps = [int(line.split(",")[0]) for line in (killed / "train_log.csv").read_text().splitlines()[1:]]
+    assert steps == list(range(1, 9))
+
+
+def test_a_refiner_checkpoint_round_trips_and_a_detector_checkpoint_is_refused(tmp_path):
+    from cornet.detector.infer import DEFAULT_CHECKPOINT, Detector
+
+    model = PointRefiner(RefinerConfig(patch=64), pretrained=False).eval()
+    path = save_refiner(tmp_path / "refiner.pt", model, spacing=20.0)
+    loaded, payload = load_refiner(path)
+    patches = torch.rand(3, 3, 64, 64)
+    assert payload["config"]["patch"] == 64
+    with torch.no_grad():
+        assert torch.allclose(loaded(patches), model(patches))
+    with pytest.raises(CheckpointError, match="format 'cornet-detector/1'"):
+        load_refiner(DEFAULT_CHECKPOINT)
+    save_refiner(tmp_path / "other.pt", model, spacing=15.0)
+    with pytest.raises(CornetError, match=r"15\.0 mm apart"):
+        Detector(refiner=tmp_path / "other.pt")
+
+
+def test_a_detector_with_a_refiner_gives_the_refiners_points_at_its_detections(tmp_path):
+    from cornet.detector.infer import Detector
+
+    model = PointRefiner(RefinerConfig(patch=64), pretrained=False).eval()
+    path = save_refiner(tmp_path / "refiner.pt", model, spacing=Detector().spacing)
+    image = np.random.default_rng(2).integers(0, 255, (240, 320, 3)).astype(np.uint8)
+    cv2.rectangle(image, (100, 80), (220, 170), (200, 200, 200), -1)
+    plain, refined = Detector(score_threshold=0.05), Detector(score_threshold=0.05, refiner=path)
+    before, after = plain.detect(image), refined.detect(image)
+    assert len(before) > 0 and np.array_equal(before.boxes, after.boxes)
+    assert np.allclose(after.points, model.refine(image, before.points), atol=1e-4)
+    assert not np.allclose(after.points, before.points)
