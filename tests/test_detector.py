@@ -399,9 +399,9 @@ def test_evaluation_gives_the_figures_and_the_breakdown_of_every_labelled_positi
 def test_evaluation_measures_a_refiners_points_when_given_one(tiny_dataset):
     from cornet.detector.infer import DEFAULT_CHECKPOINT
 
-    class Moved:  # moves every control point by 5 px, as a refiner replaces them
+    class Moved:  # moves every control point by 30 px, as a refiner replaces them
         def refine(self, image, points):
-            return points + np.array([3.0, 4.0])
+            return points + np.array([18.0, 24.0])
 
     class Kept:
         def refine(self, image, points):
@@ -413,4 +413,5 @@ def test_evaluation_measures_a_refiners_points_when_given_one(tiny_dataset):
     assert evaluate(model, samples, "cpu", refiner=Kept()).figures == plain
     moved = evaluate(model, samples, "cpu", refiner=Moved()).figures
     assert moved["ap50"] == plain["ap50"]  # the boxes stay the detector's
-    assert moved["apex_error_median"] > plain["apex_error_median"] + 2
+    # Apexes 30 px off match no labelled apex (within 8 px) but by chance.
+    assert plain["detected"] > 0.2 and moved["detected"] < 0.3 * plain["detected"]
