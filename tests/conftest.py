@@ -1,9 +1,13 @@
-"""Shared fixtures: small meshes with known corners, the bundled T-LESS models, and a way
-to hide an installed optional package."""
+"""Shared fixtures: small meshes with known corners, the bundled T-LESS models, a way to
+hide an installed optional package, and a training run killed part way and resumed."""
 
 from __future__ import annotations
 
 import builtins
+import signal
+import subprocess
+import sys
+import time
 import warnings
 
 import numpy as np
@@ -42,6 +46,26 @@ def chamfered_box(half: tuple[float, float, float] = (30, 20, 15), width: float 
 
 def cylinder(radius: float = 20.0, height: float = 50.0, sections: int = 64) -> CadModel:
     return from_trimesh(trimesh.creation.cylinder(radius, height, sections=sections), "cylinder")
+
+
+def kill_part_way_and_resume(script: str, data, run, read_step) -> int:
+    """Run a training ``script`` (``python -c script DATA RUN [--resume]``), SIGKILL it once its
+    train_log.csv holds 3 steps, then resume it to its end; returns the step of the last.pt
+    it was killed with (``read_step(path)``)."""
+
+    def logged_steps() -> int:
+        log = run / "train_log.csv"
+        return max(0, len(log.read_text().splitlines()) - 1) if log.exists() else 0
+
+    process = subprocess.Popen([sys.executable, "-c", script, str(data), str(run)])
+    deadline = time.monotonic() + 300
+    while logged_steps() < 3 and process.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.02)
+    process.send_signal(signal.SIGKILL)
+    process.wait()
+    stopped_at = read_step(run / "last.pt")
+    subprocess.run([sys.executable, "-c", script, str(data), str(run), "--resume"], check=True)
+    return stopped_at
 
 
 def hide_package(monkeypatch, package: str) -> None:

@@ -3,14 +3,13 @@
 from __future__ import annotations
 
 import dataclasses
-import signal
 import subprocess
 import sys
-import time
 
 import numpy as np
 import pytest
 import torch
+from conftest import kill_part_way_and_resume
 
 from cornet.assets import TLESS_MODELS
 from cornet.corners import LABEL_ORDERS, MIRRORED, PERMUTATIONS
@@ -274,23 +273,12 @@ train(settings, resume=len(sys.argv) > 3, progress=False)
 """
 
 
-def _logged_steps(run) -> int:
-    log = run / "train_log.csv"
-    return max(0, len(log.read_text().splitlines()) - 1) if log.exists() else 0
-
-
 def test_training_killed_with_sigkill_and_resumed_ends_with_the_same_weights(tiny_dataset, tmp_path):
     whole, killed = tmp_path / "whole", tmp_path / "killed"
     subprocess.run([sys.executable, "-c", _TRAIN_SCRIPT, str(tiny_dataset), str(whole)], check=True)
-    process = subprocess.Popen([sys.executable, "-c", _TRAIN_SCRIPT, str(tiny_dataset), str(killed)])
-    deadline = time.monotonic() + 300
-    while _logged_steps(killed) < 3 and process.poll() is None and time.monotonic() < deadline:
-        time.sleep(0.02)
-    process.send_signal(signal.SIGKILL)
-    process.wait()
-    stopped_at = int(read_checkpoint(killed / "last.pt")["step"])
+    stopped_at = kill_part_way_and_resume(_TRAIN_SCRIPT, tiny_dataset, killed,
+                                          lambda path: int(read_checkpoint(path)["step"]))  # fmt: skip
     assert 2 <= stopped_at < 8, "the run was not killed part way"
-    subprocess.run([sys.executable, "-c", _TRAIN_SCRIPT, str(tiny_dataset), str(killed), "--resume"], check=True)
 
     original, resumed = read_checkpoint(whole / "last.pt"), read_checkpoint(killed / "last.pt")
     assert original["step"] == resumed["step"] == 8

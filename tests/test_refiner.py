@@ -2,19 +2,18 @@
 
 from __future__ import annotations
 
-import signal
 import subprocess
 import sys
-import time
 
 import cv2
 import numpy as np
 import pytest
 import torch
+from conftest import kill_part_way_and_resume
 
 from cornet.assets import TLESS_MODELS
 from cornet.data.corner_dataset import CornerSample, PatchTrainingSet, collate_patches
-from cornet.detector.checkpoint import CheckpointError, load_refiner, read_checkpoint, save_refiner
+from cornet.detector.checkpoint import REFINER_FORMAT, CheckpointError, load_refiner, read_checkpoint, save_refiner
 from cornet.detector.model import control_point_loss
 from cornet.detector.refiner import (
     PointRefiner,
@@ -118,26 +117,16 @@ train_refiner(settings, resume=len(sys.argv) > 3, progress=False)
 """
 
 
-def _logged_steps(run) -> int:
-    log = run / "train_log.csv"
-    return max(0, len(log.read_text().splitlines()) - 1) if log.exists() else 0
-
-
 def test_refiner_training_killed_with_sigkill_and_resumed_ends_with_the_same_weights(tiny_dataset, tmp_path):
     whole, killed = tmp_path / "whole", tmp_path / "killed"
     subprocess.run([sys.executable, "-c", _TRAIN_SCRIPT, str(tiny_dataset), str(whole)], check=True)
-    process = subprocess.Popen([sys.executable, "-c", _TRAIN_SCRIPT, str(tiny_dataset), str(killed)])
-    deadline = time.monotonic() + 300
-    while _logged_steps(killed) < 3 and process.poll() is None and time.monotonic() < deadline:
-        time.sleep(0.02)
-    process.send_signal(signal.SIGKILL)
-    process.wait()
-    stopped_at = int(read_checkpoint(killed / "last.pt", expected="cornet-refiner/1")["step"])
+    stopped_at = kill_part_way_and_resume(
+        _TRAIN_SCRIPT, tiny_dataset, killed, lambda path: int(read_checkpoint(path, expected=REFINER_FORMAT)["step"])
+    )
     assert 2 <= stopped_at < 8, "the run was not killed part way"
-    subprocess.run([sys.executable, "-c", _TRAIN_SCRIPT, str(tiny_dataset), str(killed), "--resume"], check=True)
 
-    original = read_checkpoint(whole / "last.pt", expected="cornet-refiner/1")
-    resumed = read_checkpoint(killed / "last.pt", expected="cornet-refiner/1")
+    original = read_checkpoint(whole / "last.pt", expected=REFINER_FORMAT)
+    resumed = read_checkpoint(killed / "last.pt", expected=REFINER_FORMAT)
     assert original["step"] == resumed["step"] == 8
     for name, tensor in original["model"].items():
         assert torch.equal(tensor, resumed["model"][name]), name

@@ -37,13 +37,16 @@ def save_checkpoint(
     **extra,
 ) -> Path:
     """Write a checkpoint atomically. ``extra`` holds training state (optimizer, step, ...)."""
+    return _write(path, CHECKPOINT_FORMAT, model, config, spacing, half, input_size=list(input_size), **extra)
+
+
+def _write(path, format_name: str, model: torch.nn.Module, config, spacing: float, half: bool, **extra) -> Path:
     state = {k: (v.half() if half and v.is_floating_point() else v) for k, v in model.state_dict().items()}
     payload = {
-        "format": CHECKPOINT_FORMAT,
+        "format": format_name,
         "cornet_version": __version__,
         "config": {k: list(v) if isinstance(v, tuple) else v for k, v in dataclasses.asdict(config).items()},
         "spacing": float(spacing),
-        "input_size": list(input_size),
         "model": state,
         **extra,
     }
@@ -86,18 +89,7 @@ def detector_config(payload: dict) -> DetectorConfig:
 
 def save_refiner(path: str | Path, model: PointRefiner, spacing: float, half: bool = False, **extra) -> Path:
     """Write a point refiner's checkpoint atomically; ``extra`` holds training state."""
-    state = {k: (v.half() if half and v.is_floating_point() else v) for k, v in model.state_dict().items()}
-    payload = {
-        "format": REFINER_FORMAT,
-        "cornet_version": __version__,
-        "config": dataclasses.asdict(model.config),
-        "spacing": float(spacing),
-        "model": state,
-        **extra,
-    }
-    buffer = io.BytesIO()
-    torch.save(payload, buffer)
-    return write_bytes(path, buffer.getvalue())
+    return _write(path, REFINER_FORMAT, model, model.config, spacing, half, **extra)
 
 
 def load_refiner(path: str | Path, device: str = "cpu") -> tuple[PointRefiner, dict]:

@@ -15,7 +15,6 @@ in *codes*: patch pixels relative to the patch centre, divided by half the size.
 
 from __future__ import annotations
 
-import dataclasses
 from dataclasses import dataclass
 
 import cv2
@@ -132,7 +131,3 @@ class PointRefiner(nn.Module):
             device = next(self.parameters()).device
             codes.append(self(patches_to_tensor(chunk).to(device)).float().cpu().numpy())
         return codes_to_points(np.concatenate(codes).astype(np.float64), transforms, size)
-
-
-def config_dict(config: RefinerConfig) -> dict:
-    return dataclasses.asdict(config)

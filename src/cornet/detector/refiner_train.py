@@ -31,7 +31,7 @@ from cornet.detector.checkpoint import REFINER_FORMAT, CheckpointError, read_che
 from cornet.detector.metrics import arm_errors, order_errors
 from cornet.detector.model import control_point_loss
 from cornet.detector.refiner import PointRefiner, RefinerConfig
-from cornet.detector.train import StopFlag, append_csv, learning_rate_factor, truncate_log
+from cornet.detector.train import StopFlag, append_csv, epoch_order, learning_rate_factor, truncate_log
 from cornet.errors import CornetError
 from cornet.io import read_image, write_json
 
@@ -165,13 +165,12 @@ def train_refiner(settings: RefinerTrainSettings, resume: bool = False, progress
     stop = False
     with StopFlag() as flag:
         while step < settings.steps and not stop:
-            epoch, offset = divmod(step, steps_per_epoch)
+            epoch, order = epoch_order(settings.seed, step, steps_per_epoch, settings.images_per_step, len(dataset))
             dataset.epoch = epoch
-            order = np.random.default_rng([settings.seed, epoch]).permutation(len(dataset))
             loader = DataLoader(
                 dataset,
                 batch_size=settings.images_per_step,
-                sampler=order[offset * settings.images_per_step : steps_per_epoch * settings.images_per_step],
+                sampler=order,
                 collate_fn=collate_patches,
                 num_workers=settings.workers,
                 drop_last=True,

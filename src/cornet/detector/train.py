@@ -66,6 +66,15 @@ class TrainSettings:
     init: str = ""  # a checkpoint whose weights start the run where they fit (fine-tuning)
 
 
+def epoch_order(seed: int, step: int, steps_per_epoch: int, images_per_step: int, count: int) -> tuple[int, np.ndarray]:
+    """(epoch, the indices of its images still to come) at ``step``: an epoch's order is a
+    function of (seed, epoch) alone and step k takes its images k·n … k·n + n − 1, so a
+    resumed run continues where it stopped."""
+    epoch, offset = divmod(step, steps_per_epoch)
+    order = np.random.default_rng([seed, epoch]).permutation(count)
+    return epoch, order[offset * images_per_step : steps_per_epoch * images_per_step]
+
+
 def learning_rate_factor(step: int, settings: TrainSettings) -> float:
     if step < settings.warmup_steps:
         return (step + 1) / settings.warmup_steps
@@ -367,11 +376,9 @@ def _train(settings: TrainSettings, resume: bool, progress: bool, ranks: distrib
     stop = False
     with StopFlag() as flag:
         while step < settings.steps and not stop:
-            epoch, offset = divmod(step, steps_per_epoch)
+            epoch, order = epoch_order(settings.seed, step, steps_per_epoch, images_per_step, len(dataset))
             dataset.epoch = epoch
-            order = np.random.default_rng([settings.seed, epoch]).permutation(len(dataset))
-            order = distributed.shard(order[offset * images_per_step : steps_per_epoch * images_per_step],
-                                      settings.batch_size, ranks)  # fmt: skip
+            order = distributed.shard(order, settings.batch_size, ranks)
             loader = DataLoader(
                 dataset,
                 batch_size=settings.batch_size,
