@@ -48,6 +48,19 @@ def cylinder(radius: float = 20.0, height: float = 50.0, sections: int = 64) -> 
     return from_trimesh(trimesh.creation.cylinder(radius, height, sections=sections), "cylinder")
 
 
+@pytest.fixture(scope="session")
+def tiny_dataset(tmp_path_factory):
+    """Four rendered images of the training objects 19, 25, 27 with corner labels."""
+    from cornet.assets import TLESS_MODELS
+    from cornet.synth.dataset import SynthJob, synthesize
+    from cornet.synth.scene import SceneSettings
+
+    out = tmp_path_factory.mktemp("tiny") / "data"
+    job = SynthJob(SceneSettings(objects=(19, 25, 27), instances=(3, 4), primitives=(0, 0)), images=4, seed=11)
+    synthesize(out, job, TLESS_MODELS, workers=1, progress=False)
+    return out
+
+
 def kill_part_way_and_resume(script: str, data, run, read_step) -> int:
     """Run a training ``script`` (``python -c script DATA RUN [--resume]``), SIGKILL it once its
     train_log.csv holds 3 steps, then resume it to its end; returns the step of the last.pt

@@ -11,7 +11,6 @@ import pytest
 import torch
 from conftest import kill_part_way_and_resume
 
-from cornet.assets import TLESS_MODELS
 from cornet.corners import LABEL_ORDERS, MIRRORED, PERMUTATIONS
 from cornet.data.corner_dataset import CornerTrainingSet, collate, crop_corners, read_corner_samples
 from cornet.detector.checkpoint import CheckpointError, load_model, read_checkpoint, save_checkpoint
@@ -27,18 +26,8 @@ from cornet.detector.model import (
     rotation_from_6d,
 )
 from cornet.detector.train import _initialise_from, evaluate
-from cornet.synth.dataset import SynthJob, synthesize
-from cornet.synth.scene import SceneSettings
 
 TINY = DetectorConfig(fpn_channels=32, head_hidden=128, point_hidden=64, anchor_sizes=(24, 48, 96, 192))
-
-
-@pytest.fixture(scope="module")
-def tiny_dataset(tmp_path_factory):
-    out = tmp_path_factory.mktemp("detector") / "data"
-    job = SynthJob(SceneSettings(objects=(19, 25, 27), instances=(3, 4), primitives=(0, 0)), images=4, seed=11)
-    synthesize(out, job, TLESS_MODELS, workers=1, progress=False)
-    return out
 
 
 def test_control_point_codes_decode_to_the_same_image_points():

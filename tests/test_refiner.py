@@ -11,7 +11,6 @@ import pytest
 import torch
 from conftest import kill_part_way_and_resume
 
-from cornet.assets import TLESS_MODELS
 from cornet.data.corner_dataset import CornerSample, PatchTrainingSet, collate_patches
 from cornet.detector.checkpoint import REFINER_FORMAT, CheckpointError, load_refiner, read_checkpoint, save_refiner
 from cornet.detector.model import control_point_loss
@@ -25,8 +24,6 @@ from cornet.detector.refiner import (
 )
 from cornet.errors import CornetError
 from cornet.io import write_image
-from cornet.synth.dataset import SynthJob, synthesize
-from cornet.synth.scene import SceneSettings
 
 
 def test_codes_map_back_to_the_same_image_points_under_any_turn():
@@ -77,14 +74,6 @@ def test_patches_beyond_the_image_mirror_it_and_keep_their_size():
     patches = extract_patches(image, patch_transforms(np.array([[2.0, 3.0]]), np.zeros(1), 32), 32)
     assert patches.shape == (1, 32, 32, 3)
     assert np.array_equal(patches[0, 16, 16], image[3, 2])
-
-
-@pytest.fixture(scope="module")
-def tiny_dataset(tmp_path_factory):
-    out = tmp_path_factory.mktemp("refiner") / "data"
-    job = SynthJob(SceneSettings(objects=(19, 25, 27), instances=(3, 4), primitives=(0, 0)), images=4, seed=11)
-    synthesize(out, job, TLESS_MODELS, workers=1, progress=False)
-    return out
 
 
 def test_the_refiner_learns_a_few_patches_by_heart(tiny_dataset):

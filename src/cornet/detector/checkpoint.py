@@ -96,12 +96,16 @@ def load_refiner(path: str | Path, device: str = "cpu") -> tuple[PointRefiner, d
     """The point refiner of a checkpoint, in eval mode and float32, and the checkpoint's dict."""
     payload = read_checkpoint(path, expected=REFINER_FORMAT)
     model = PointRefiner(_config(payload, RefinerConfig), pretrained=False)
+    return _with_weights(model, payload, path).to(device).eval(), payload
+
+
+def _with_weights(model: torch.nn.Module, payload: dict, path) -> torch.nn.Module:
     state = {k: v.float() if v.is_floating_point() else v for k, v in payload["model"].items()}
     try:
         model.load_state_dict(state)
     except RuntimeError as error:
         raise CheckpointError(f"{path}: weights do not fit the stored architecture ({error})") from None
-    return model.to(device).eval(), payload
+    return model
 
 
 def load_model(
@@ -115,9 +119,4 @@ def load_model(
     payload = read_checkpoint(path)
     config = dataclasses.replace(detector_config(payload), nms_threshold=nms_threshold)
     model = build_model(config, pretrained_backbone=False)
-    state = {k: v.float() if v.is_floating_point() else v for k, v in payload["model"].items()}
-    try:
-        model.load_state_dict(state)
-    except RuntimeError as error:
-        raise CheckpointError(f"{path}: weights do not fit the stored architecture ({error})") from None
-    return model.to(device).eval(), payload
+    return _with_weights(model, payload, path).to(device).eval(), payload
