@@ -125,9 +125,9 @@ class PointRefiner(nn.Module):
             return np.zeros((0, NUM_POINTS, 2))
         size = self.config.patch
         transforms = patch_transforms(points[:, 0], np.zeros(len(points)), size)
+        device = next(self.parameters()).device
         codes = []
         for start in range(0, len(points), batch):
             chunk = extract_patches(image, transforms[start : start + batch], size)
-            device = next(self.parameters()).device
             codes.append(self(patches_to_tensor(chunk).to(device)).float().cpu().numpy())
         return codes_to_points(np.concatenate(codes).astype(np.float64), transforms, size)
