@@ -269,9 +269,9 @@ def test_between_poses_of_one_instance_that_the_image_ranks_alike_the_corners_de
     masks[2, 10:30, 35:55] = True  # pose 2: another
     corner_cost = np.array([40.0, 3.0, 10.0])
     settings = PoseSettings()
-    assert _one_per_instance(np.array([0.77, 0.75, 0.6]), masks, settings, corner_cost) == [1, 2]
+    assert _one_per_instance(np.array([0.77, 0.75, 0.6]), masks, settings, corner_cost.__getitem__) == [1, 2]
     # ranked apart by more than the image's uncertainty, or without the corners: the ranking
-    assert _one_per_instance(np.array([0.77, 0.70, 0.6]), masks, settings, corner_cost) == [0, 2]
+    assert _one_per_instance(np.array([0.77, 0.70, 0.6]), masks, settings, corner_cost.__getitem__) == [0, 2]
     assert _one_per_instance(np.array([0.77, 0.75, 0.6]), masks, settings, None) == [0, 2]
 
 

@@ -27,6 +27,7 @@
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -231,12 +232,13 @@ def _distinct_best(poses: list[Pose], ranking: np.ndarray, count: int, angle_deg
 
 
 def _one_per_instance(
-    ranking: np.ndarray, masks: np.ndarray, settings: PoseSettings, corner_cost: np.ndarray | None
+    ranking: np.ndarray, masks: np.ndarray, settings: PoseSettings, corner_cost: Callable[[int], float] | None
 ) -> list[int]:
     """Non-maximum suppression: the indices of the best-ranked poses (N,) whose silhouettes
     ``masks`` (N, h, w) overlap no better one's by more than ``settings.nms_iou``; where
-    ``corner_cost`` (N,) is given, each instance's pose is the one of least cost among its
-    poses ranked within ``settings.tie_margin`` of its best."""
+    ``corner_cost`` (pose index → cost) is given, each instance's pose is the one of least
+    cost among its poses ranked within ``settings.tie_margin`` of its best (asked only of
+    the poses of a tie)."""
     def overlap(a: int, b: int) -> bool:
         return mask_iou(masks[a], masks[b]) > settings.nms_iou
 
@@ -254,7 +256,8 @@ def _one_per_instance(
             passed_over[same] = True
             tied = [k] + [j for j in same if ranking[j] >= ranking[k] - settings.tie_margin
                           and not any(overlap(j, c) for c in chosen)]  # fmt: skip
-            best = min(tied, key=lambda j: (corner_cost[j], -ranking[j]))
+            if len(tied) > 1:
+                best = min(tied, key=lambda j: (corner_cost(j), -ranking[j]))
         chosen.append(best)
     return chosen
 
@@ -422,7 +425,10 @@ def estimate_poses(
     fit = None
     if settings.tie_margin is not None:
         sigma = settings.image_refine.corner_noise_px[0]
-        fit = np.array([apex_cost(corners, detected[:, 0], pose, camera, sigma) for pose in poses])
+
+        def fit(k: int) -> float:
+            return apex_cost(corners, detected[:, 0], poses[k], camera, sigma)
+
     chosen = _one_per_instance(ranking, full_masks, settings, fit)
     times.scoring += time.perf_counter() - start
 
