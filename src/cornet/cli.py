@@ -243,6 +243,20 @@ def _add_synth(sub) -> None:
         default=DEFAULT_SPACING_MM,
         help="control-point spacing s, mm (default: %(default)s)",
     )
+    p.add_argument(
+        "--random-parts",
+        type=int,
+        default=0,
+        metavar="N",
+        help="label N procedurally generated corner-rich parts beside --objects (never the test objects; "
+        "default: none, the paper's protocol)",
+    )
+    p.add_argument(
+        "--random-part-share",
+        type=float,
+        default=0.5,
+        help="share of the labelled instances that are random parts (default: %(default)s)",
+    )
     p.add_argument("--no-corner-labels", action="store_true", help="skip corner labels (test sets)")
     p.add_argument("--split", default="train_synth", help="split folder name (default: %(default)s)")
     p.add_argument("--images-per-scene", type=int, default=25, help="images per scene folder (default: %(default)s)")
@@ -277,6 +291,11 @@ def _synth_job(args):
 
     if args.images <= 0:
         raise CornetError(f"--images must be positive, got {args.images}")
+    if args.random_parts < 0 or not 0.0 <= args.random_part_share <= 1.0:
+        raise CornetError(
+            f"--random-parts must be ≥ 0 and --random-part-share in [0, 1], got {args.random_parts} and "
+            f"{args.random_part_share}"
+        )
     settings = SceneSettings(
         objects=args.objects,
         distractors=args.distractors,
@@ -286,6 +305,8 @@ def _synth_job(args):
         occlusion=args.occlusion,
         spacing=args.spacing,
         label_corners=not args.no_corner_labels,
+        random_parts=args.random_parts,
+        random_part_share=args.random_part_share,
     )
     return SynthJob(settings, args.images, args.seed, args.images_per_scene, args.split)
 

@@ -48,6 +48,7 @@ from cornet.io import InputError, read_json, write_bytes, write_json
 from cornet.mesh import CadModel, load_mesh
 from cornet.parallel import run_tasks
 from cornet.synth.labels import CornerLabels, label_corners
+from cornet.synth.random_parts import random_parts
 from cornet.synth.scene import SceneSettings, SceneSpec, primitive_library, render_scene, sample_scene
 
 SCENE_CORNERS_FORMAT = "cornet-scene-corners/1"
@@ -121,6 +122,7 @@ class SceneMaker:
         self.job = job
         ids = sorted(set(job.settings.objects) | set(job.settings.distractors))
         self.models: dict[int, CadModel] = {i: load_mesh(find_model_file(models_dir, i)) for i in ids}
+        self.models.update(random_parts(job.settings.random_parts))
         self.corners: dict[int, Corners] = {i: extract_corners(m) for i, m in self.models.items()}
         self.primitives = primitive_library() if job.settings.primitives[1] > 0 else []
         self.renderer = get_renderer()
@@ -245,23 +247,33 @@ def prepare_dataset(out: Path, job: SynthJob, models_dir: Path) -> None:
     if config_path.exists():
         existing = read_json(config_path)
         wanted = json.loads(json.dumps(job.to_json()))  # tuples compare as the lists stored
+        # A dataset written before a setting existed was made with its default.
+        defaults = json.loads(json.dumps(dataclasses.asdict(SceneSettings())))
+        if isinstance(existing.get("settings"), dict):
+            existing["settings"] = {**defaults, **existing["settings"]}
         mismatched = [k for k in ("seed", "images_per_scene", "split", "settings") if existing.get(k) != wanted[k]]
         if mismatched:
             raise InputError(
                 f"{out} was made with other settings ({', '.join(mismatched)} differ): resume it with the "
                 f"same options, or choose another --out"
             )
-    copy_models(out, sorted(set(job.settings.objects) | set(job.settings.distractors)), models_dir)
+    copy_models(out, sorted(set(job.settings.objects) | set(job.settings.distractors)), models_dir,
+                job.settings.random_parts)  # fmt: skip
     write_json(config_path, job.to_json())
 
 
-def copy_models(out: Path, obj_ids: list[int], models_dir: Path) -> None:
-    """models/obj_XXXXXX.ply for each id and a models_info.json covering all models there."""
+def copy_models(out: Path, obj_ids: list[int], models_dir: Path, random_part_count: int = 0) -> None:
+    """models/obj_XXXXXX.ply for each id and the first ``random_part_count`` random parts, and a
+    models_info.json covering all models there."""
     folder = out / "models"
     for obj_id in obj_ids:
         target = folder / f"obj_{obj_id:06d}.ply"
         if not target.exists():
             write_bytes(target, find_model_file(models_dir, obj_id).read_bytes())
+    for obj_id, model in random_parts(random_part_count).items():
+        target = folder / f"obj_{obj_id:06d}.ply"
+        if not target.exists():
+            write_bytes(target, model.trimesh.export(file_type="ply"))
     infos = {int(p.stem[4:]): load_mesh(p).info() for p in sorted(folder.glob("obj_*.ply"))}
     write_models_info(folder / "models_info.json", infos)
 

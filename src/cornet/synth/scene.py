@@ -16,6 +16,7 @@ import trimesh
 from cornet.geometry import Camera, Pose, axis_angle_to_matrix, look_at, random_rotation
 from cornet.mesh import CadModel, from_trimesh
 from cornet.render import Light, Material, Renderer, Rendering, RenderObject, TexturedPlane
+from cornet.synth.random_parts import random_part_id
 from cornet.synth.textures import random_texture
 
 # T-LESS Primesense test images: 720×540, fx ≈ 1076, fy ≈ 1074.
@@ -49,10 +50,24 @@ class SceneSettings:
     label_corners: bool = True
     each_object_once: bool = False  # every object of ``objects`` exactly once (test scenes)
     image_scale: float = 1.0  # resize the T-LESS camera (and image) by this factor
+    # Procedurally generated parts (cornet.synth.random_parts) labelled beside ``objects``:
+    # how many different ones, and the share of the labelled instances they make up.
+    random_parts: int = 0
+    random_part_share: float = 0.5
 
     def __post_init__(self) -> None:
         if self.occlusion not in OCCLUSION_LEVELS:
             raise ValueError(f"occlusion must be one of {', '.join(OCCLUSION_LEVELS)}. Got {self.occlusion!r}")
+        if self.random_parts < 0 or not 0.0 <= self.random_part_share <= 1.0:
+            raise ValueError(
+                f"random_parts must be ≥ 0 and random_part_share in [0, 1]. Got {self.random_parts}, "
+                f"{self.random_part_share}"
+            )
+
+    @property
+    def labelled_ids(self) -> tuple[int, ...]:
+        """Every id a labelled instance may have: ``objects`` and the random parts'."""
+        return tuple(self.objects) + tuple(random_part_id(k) for k in range(self.random_parts))
 
 
 @dataclass(frozen=True)
@@ -115,6 +130,12 @@ def _rest_on_plane(model: CadModel, R: np.ndarray, xy: np.ndarray, lift: float) 
     return np.array([xy[0], xy[1], lift - rotated[:, 2].min()]) - R @ ((lo + hi) / 2)
 
 
+def _labelled_id(rng: np.random.Generator, settings: SceneSettings) -> int:
+    if settings.random_parts and rng.random() < settings.random_part_share:
+        return random_part_id(int(rng.integers(settings.random_parts)))
+    return int(rng.choice(settings.objects))  # the only draw without random parts: datasets stay as they were
+
+
 def sample_scene(
     rng: np.random.Generator,
     settings: SceneSettings,
@@ -128,7 +149,7 @@ def sample_scene(
         chosen = list(settings.objects)
     else:
         count = int(rng.integers(settings.instances[0], settings.instances[1] + 1))
-        chosen = [int(rng.choice(settings.objects)) for _ in range(count)]
+        chosen = [_labelled_id(rng, settings) for _ in range(count)]
     for obj_id in chosen:
         wanted.append((obj_id, models[obj_id], True))
     if settings.distractors:
