@@ -175,10 +175,24 @@ def _pixels_along(
     """``array``'s (h, w, ...) values at the pixels nearest points (N, 2) + s · directions (N, 2),
     s in ``steps`` (S,): (N, S, ...), and which of those pixels lie in it, (N, S) bool (outside,
     the value is the nearest border pixel's)."""
-    pixels = np.rint(points[:, None, :] + steps[None, :, None] * directions[:, None, :]).astype(int)  # (N, S, 2)
+    pixels = np.rint(points[:, None, :] + steps[None, :, None] * directions[:, None, :]).astype(np.float32)  # (N, S, 2)
     height, width = array.shape[:2]
     within = (pixels[..., 0] >= 0) & (pixels[..., 0] < width) & (pixels[..., 1] >= 0) & (pixels[..., 1] < height)
-    return array[np.clip(pixels[..., 1], 0, height - 1), np.clip(pixels[..., 0], 0, width - 1)], within
+    return _gather(array, pixels), within
+
+
+def _gather(array: np.ndarray, pixels: np.ndarray) -> np.ndarray:
+    """``array``'s (h, w, ...) values at the whole pixels (N, S, 2) (x, y), the nearest border
+    pixel's beyond it: a gather by cv2.remap, half the time of numpy's fancy indexing."""
+    values = np.zeros((*pixels.shape[:2], *array.shape[2:]), array.dtype)
+    if values.size == 0:
+        return values
+    source = array.view(np.uint8) if array.dtype == bool else array
+    for rows in np.array_split(np.arange(len(pixels)), -(-len(pixels) // 30000)):  # remap's maps: < 2^15 rows
+        chunk = pixels[rows]
+        gathered = cv2.remap(source, chunk[..., 0], chunk[..., 1], cv2.INTER_NEAREST, borderMode=cv2.BORDER_REPLICATE)
+        values[rows] = gathered.view(bool) if array.dtype == bool else gathered
+    return values
 
 
 def _thickness(mask: np.ndarray, xs: np.ndarray, ys: np.ndarray, directions: np.ndarray) -> np.ndarray:
@@ -328,7 +342,8 @@ def gauss_newton_steps(
 
     Args:
         model_points: (N, 3) X_i; targets: (N, 2) y_i; normals: (N, 2) n_i.
-        groups: (N,) the pose (0 … G − 1) each line belongs to; every pose has some.
+        groups: (N,) the pose (0 … G − 1) each line belongs to, ascending (each pose's lines
+            together); every pose has some.
     """
     R = np.stack([p.R for p in poses])[groups]  # (N, 3, 3)
     t = np.stack([p.t for p in poses])
@@ -354,11 +369,17 @@ def gauss_newton_steps(
 
 
 def _sum_by_group(values: np.ndarray, groups: np.ndarray, count: int) -> np.ndarray:
-    """(count, ...) sums of ``values`` (N, ...) over each group (N,). Not a product with a
-    one-hot matrix: BLAS's threads, two in each of the evaluation's two processes, made the
-    search 30% slower there (``cornet eval``, 1.91 s against 1.47 s a search)."""
+    """(count, ...) sums of ``values`` (N, ...) over each group (N,, ascending) by runs
+    (``np.add.reduceat``). Not a product with a one-hot matrix: BLAS's threads, two in each of
+    the evaluation's two processes, made the search 30% slower there (``cornet eval``, 1.91 s
+    against 1.47 s a search); nor ``np.add.at``, unbuffered, which took a tenth of the
+    refinement's time."""
+    if np.any(np.diff(groups) < 0):
+        raise ValueError("groups must be ascending: each pose's lines together")
     sums = np.zeros((count, *values.shape[1:]))
-    np.add.at(sums, groups, values)
+    present, starts = np.unique(groups, return_index=True)
+    if len(present):
+        sums[present] = np.add.reduceat(values, starts, axis=0)
     return sums
 
 
