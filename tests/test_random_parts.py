@@ -83,3 +83,12 @@ def test_a_dataset_written_before_random_parts_existed_resumes_and_refuses_them(
     with_parts = SynthJob(dataclasses.replace(job.settings, random_parts=2), images=1, seed=2)
     with pytest.raises(InputError, match="other settings"):
         synthesize(out, with_parts, TLESS_MODELS, workers=1, progress=False)
+
+
+def test_synth_command_refuses_a_share_outside_zero_to_one(tmp_path, capsys):
+    from cornet.cli import main
+
+    arguments = ["synth", "--out", str(tmp_path / "d"), "--images", "1", "--random-parts", "3"]
+    assert main([*arguments, "--random-part-share", "2"]) == 2
+    assert "--random-part-share" in capsys.readouterr().err
+    assert not (tmp_path / "d").exists()

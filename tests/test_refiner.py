@@ -11,6 +11,7 @@ import pytest
 import torch
 from conftest import kill_part_way_and_resume
 
+from cornet.corners import ALL_ORDERS, MIRRORED, PERMUTATIONS
 from cornet.data.corner_dataset import CornerSample, PatchTrainingSet, collate_patches
 from cornet.detector.checkpoint import REFINER_FORMAT, CheckpointError, load_refiner, read_checkpoint, save_refiner
 from cornet.detector.model import control_point_loss
@@ -19,6 +20,7 @@ from cornet.detector.refiner import (
     RefinerConfig,
     codes_to_points,
     extract_patches,
+    mix_readings,
     patch_transforms,
     points_to_codes,
 )
@@ -152,3 +154,16 @@ def test_a_detector_with_a_refiner_gives_the_refiners_points_at_its_detections(t
     assert len(before) > 0 and np.array_equal(before.boxes, after.boxes)
     assert np.allclose(after.points, model.refine(image, before.points), atol=1e-4)
     assert not np.allclose(after.points, before.points)
+
+
+def test_mixed_readings_relabel_the_refiners_points_to_the_detectors_order_first():
+    rng = np.random.default_rng(4)
+    detected = rng.uniform(0, 300, (5, 7, 2))
+    shifted = detected + np.array([2.0, 0.0])
+    refined = np.stack([shifted[k][PERMUTATIONS[k % 3]] for k in range(5)])  # each in another cyclic order
+    np.testing.assert_allclose(mix_readings(detected, refined, 0.5, PERMUTATIONS), detected + [1.0, 0.0])
+    np.testing.assert_allclose(mix_readings(detected, refined, 1.0, PERMUTATIONS), detected)
+    assert mix_readings(detected, refined, 0.0, PERMUTATIONS) is refined
+    mirrored = np.stack([shifted[k][MIRRORED[k % 3]] for k in range(5)])
+    np.testing.assert_allclose(mix_readings(detected, mirrored, 0.5, ALL_ORDERS), detected + [1.0, 0.0])
+    assert not np.allclose(mix_readings(detected, mirrored, 0.5, PERMUTATIONS), detected + [1.0, 0.0])

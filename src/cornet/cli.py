@@ -291,23 +291,21 @@ def _synth_job(args):
 
     if args.images <= 0:
         raise CornetError(f"--images must be positive, got {args.images}")
-    if args.random_parts < 0 or not 0.0 <= args.random_part_share <= 1.0:
-        raise CornetError(
-            f"--random-parts must be ≥ 0 and --random-part-share in [0, 1], got {args.random_parts} and "
-            f"{args.random_part_share}"
+    try:
+        settings = SceneSettings(
+            objects=args.objects,
+            distractors=args.distractors,
+            instances=args.instances,
+            distractor_instances=args.distractor_instances,
+            primitives=args.primitives,
+            occlusion=args.occlusion,
+            spacing=args.spacing,
+            label_corners=not args.no_corner_labels,
+            random_parts=args.random_parts,
+            random_part_share=args.random_part_share,
         )
-    settings = SceneSettings(
-        objects=args.objects,
-        distractors=args.distractors,
-        instances=args.instances,
-        distractor_instances=args.distractor_instances,
-        primitives=args.primitives,
-        occlusion=args.occlusion,
-        spacing=args.spacing,
-        label_corners=not args.no_corner_labels,
-        random_parts=args.random_parts,
-        random_part_share=args.random_part_share,
-    )
+    except ValueError as error:  # the settings' own checks, e.g. a share outside [0, 1]
+        raise CornetError(f"synth: {error}") from None
     return SynthJob(settings, args.images, args.seed, args.images_per_scene, args.split)
 
 

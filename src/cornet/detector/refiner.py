@@ -23,7 +23,15 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from cornet.corners import LABEL_ORDERS
 from cornet.detector.model import NUM_POINTS
+
+# The refined points are this share of the detector's own reading and the rest the
+# refiner's: two networks that err differently. On 30 images of the unseen objects after the
+# shipped detector (docs/detector_directions.md), a 2000-step refiner alone 12.7 / 21.4 px
+# (median / p90), the detector alone 11.7 / 23.7, their mean 11.5 / 21.8 with the arms'
+# directions 16.1° / 93.3° off against 17.0° / 93.0° and 17.8° / 103.0°.
+DETECTOR_SHARE = 0.5
 
 IMAGENET_MEAN = np.array([0.485, 0.456, 0.406], np.float32) * 255
 IMAGENET_STD = np.array([0.229, 0.224, 0.225], np.float32) * 255
@@ -118,9 +126,12 @@ class PointRefiner(nn.Module):
         return self.fc2(F.relu(self.fc1(features.flatten(1)))).view(-1, NUM_POINTS, 2)
 
     @torch.no_grad()
-    def refine(self, image: np.ndarray, points: np.ndarray, batch: int = 64) -> np.ndarray:
+    def refine(
+        self, image: np.ndarray, points: np.ndarray, batch: int = 64, detector_share: float = DETECTOR_SHARE
+    ) -> np.ndarray:
         """New control points (N, 7, 2) for detections ``points`` (N, 7, 2) of an RGB uint8
-        image: each read from an upright patch centred on the detection's apex."""
+        image: each read from an upright patch centred on the detection's apex, and mixed with
+        the detection's own (:func:`mix_readings`; ``detector_share`` 0: the refiner's alone)."""
         if len(points) == 0:
             return np.zeros((0, NUM_POINTS, 2))
         size = self.config.patch
@@ -130,4 +141,17 @@ class PointRefiner(nn.Module):
         for start in range(0, len(points), batch):
             chunk = extract_patches(image, transforms[start : start + batch], size)
             codes.append(self(patches_to_tensor(chunk).to(device)).float().cpu().numpy())
-        return codes_to_points(np.concatenate(codes).astype(np.float64), transforms, size)
+        refined = codes_to_points(np.concatenate(codes).astype(np.float64), transforms, size)
+        return mix_readings(points, refined, detector_share, LABEL_ORDERS[self.config.label_orders])
+
+
+def mix_readings(detected: np.ndarray, refined: np.ndarray, detector_share: float, orders) -> np.ndarray:
+    """``detector_share`` · detected + (1 − share) · refined, for control points (N, 7, 2) of
+    the same detections; each refined corner first relabelled by the order of ``orders``
+    nearest its detected one, since each network labels a corner by an order of its own."""
+    if detector_share == 0.0:
+        return refined
+    candidates = refined[:, np.stack(orders)]  # (N, O, 7, 2)
+    cost = np.linalg.norm(candidates - detected[:, None], axis=3).sum(axis=2)  # (N, O)
+    aligned = candidates[np.arange(len(refined)), np.argmin(cost, axis=1)]
+    return detector_share * detected + (1.0 - detector_share) * aligned

@@ -34,7 +34,8 @@ def random_parts(count: int) -> dict[int, CadModel]:
 
 
 def random_part(index: int, seed: int = 0) -> CadModel:
-    """Random part ``index`` (≥ 0) of the family ``seed``: 40–190 mm across, millimetres."""
+    """Random part ``index`` (≥ 0) of the family ``seed``, in millimetres: a block of 30–110 mm
+    a side before it is worked (diameters of 80–190 mm in the first twelve)."""
     if index < 0:
         raise ValueError(f"a random part's index is ≥ 0, got {index}")
     rng = np.random.default_rng([seed, index, 0xC0A7])

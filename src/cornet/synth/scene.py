@@ -60,14 +60,9 @@ class SceneSettings:
             raise ValueError(f"occlusion must be one of {', '.join(OCCLUSION_LEVELS)}. Got {self.occlusion!r}")
         if self.random_parts < 0 or not 0.0 <= self.random_part_share <= 1.0:
             raise ValueError(
-                f"random_parts must be ≥ 0 and random_part_share in [0, 1]. Got {self.random_parts}, "
-                f"{self.random_part_share}"
+                f"random_parts (--random-parts) must be ≥ 0 and random_part_share (--random-part-share) in "
+                f"[0, 1]. Got {self.random_parts}, {self.random_part_share}"
             )
-
-    @property
-    def labelled_ids(self) -> tuple[int, ...]:
-        """Every id a labelled instance may have: ``objects`` and the random parts'."""
-        return tuple(self.objects) + tuple(random_part_id(k) for k in range(self.random_parts))
 
 
 @dataclass(frozen=True)
