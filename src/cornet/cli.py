@@ -424,7 +424,7 @@ def _run_train(args) -> int:
             refiner, refined = load_refiner(args.refiner, args.device)
             if refined["spacing"] != payload["spacing"] or refiner.config.label_orders != orders:
                 raise CornetError(f"{args.refiner}: spacing or label orders differ from {checkpoint}'s")
-            print(f"{args.refiner}: step {refined.get('step', '?')}, its control points replace the detector's")
+            print(f"{args.refiner}: step {refined.get('step', '?')}, its control points mixed with the detector's")
         tables = []
         print("| set | corners | AP50 | recall | median point error (px) | p90 point error (px) |")
         print("|---|---|---|---|---|---|")
@@ -538,7 +538,7 @@ def _add_refiner(p) -> None:
     p.add_argument(
         "--refiner",
         help="point refiner checkpoint (cornet train-refiner): each detection's control points read again "
-        "from a patch around its apex (default: none)",
+        "from a patch around its apex and averaged with the detector's (default: none)",
     )
 
 

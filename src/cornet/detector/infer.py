@@ -81,8 +81,8 @@ class Detector:
     its export.
 
     ``refiner``: a point refiner's checkpoint (``cornet train-refiner``); each detection's
-    control points are then read again from a patch centred on its apex
-    (``cornet.detector.refiner``).
+    control points are then read again from a patch centred on its apex and averaged with
+    the detector's own (``cornet.detector.refiner``).
     """
 
     def __init__(
