@@ -30,9 +30,10 @@ from cornet.corners import MIRRORED, PERMUTATIONS
 
 
 def order_errors(predicted: np.ndarray, truth: np.ndarray, orders=PERMUTATIONS) -> np.ndarray:
-    """Mean distance (len(orders),) between ``truth`` (7, 2) and ``predicted`` (7, 2) relabelled
-    by each of ``orders``."""
-    return np.linalg.norm(predicted[np.stack(orders)] - truth, axis=2).mean(axis=1)
+    """Mean distance (..., len(orders)) between ``truth`` (..., 7, 2) and ``predicted`` (..., 7, 2)
+    relabelled by each of ``orders``."""
+    relabelled = predicted[..., np.stack(orders), :]  # (..., O, 7, 2)
+    return np.linalg.norm(relabelled - truth[..., None, :, :], axis=-1).mean(axis=-1)
 
 
 def point_error(predicted: np.ndarray, truth: np.ndarray, orders=PERMUTATIONS) -> float:

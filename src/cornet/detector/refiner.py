@@ -24,6 +24,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from cornet.corners import LABEL_ORDERS
+from cornet.detector.metrics import order_errors
 from cornet.detector.model import NUM_POINTS
 
 # The refined points are this share of the detector's own reading and the rest the
@@ -151,7 +152,6 @@ def mix_readings(detected: np.ndarray, refined: np.ndarray, detector_share: floa
     nearest its detected one, since each network labels a corner by an order of its own."""
     if detector_share == 0.0:
         return refined
-    candidates = refined[:, np.stack(orders)]  # (N, O, 7, 2)
-    cost = np.linalg.norm(candidates - detected[:, None], axis=3).sum(axis=2)  # (N, O)
-    aligned = candidates[np.arange(len(refined)), np.argmin(cost, axis=1)]
+    nearest = np.stack(orders)[np.argmin(order_errors(refined, detected, orders), axis=1)]  # (N, 7)
+    aligned = np.take_along_axis(refined, nearest[..., None], axis=1)
     return detector_share * detected + (1.0 - detector_share) * aligned
