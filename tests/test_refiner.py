@@ -96,6 +96,20 @@ def test_the_refiner_learns_a_few_patches_by_heart(tiny_dataset):
     assert losses[-1] < 0.3 * losses[0], losses[::8]
 
 
+def test_the_refiners_validation_reads_its_patches_alone_not_the_labels(tiny_dataset):
+    from cornet.data.corner_dataset import read_corner_samples
+    from cornet.detector.refiner_train import evaluate_refiner
+
+    torch.manual_seed(0)
+    samples, _ = read_corner_samples(tiny_dataset)
+    model = PointRefiner(RefinerConfig(patch=64), pretrained=False)
+    torch.nn.init.zeros_(model.fc2.weight)  # every reading: all seven points on the patch's centre
+    figures = evaluate_refiner(model, samples, max_images=len(samples), apex_jitter_px=0.0)
+    arms = np.concatenate([np.linalg.norm(s.points - s.points[:, :1], axis=2).mean(axis=1) for s in samples])
+    assert figures["positives"] == len(arms)
+    assert figures["point_error_median"] == pytest.approx(np.median(arms), rel=1e-3)
+
+
 _TRAIN_SCRIPT = """
 import sys
 from cornet.detector.refiner_train import RefinerTrainSettings, train_refiner

@@ -65,7 +65,8 @@ def evaluate_refiner(
 ) -> dict[str, float]:
     """The refiner on every labelled positive of the first ``max_images`` images, from its apex
     moved by Gaussian noise of ``apex_jitter_px`` (a fixed draw): 7-point error and arm angle
-    (median, p90) under the best of the relabellings its loss forgave."""
+    (median, p90) under the best of the relabellings its loss forgave. The refiner's reading
+    alone: the start's other points are the labels' own, which a mix would pass on."""
     was_training = model.training
     model.eval()
     orders = LABEL_ORDERS[model.config.label_orders]
@@ -77,7 +78,7 @@ def evaluate_refiner(
         truth = sample.points.astype(np.float64)
         start = truth.copy()
         start[:, 0] += rng.normal(0.0, apex_jitter_px, (len(truth), 2))
-        found = model.refine(read_image(sample.rgb_path), start)
+        found = model.refine(read_image(sample.rgb_path), start, detector_share=0.0)
         for predicted, true in zip(found, truth, strict=True):
             errors = order_errors(predicted, true, orders)
             point_errors.append(errors.min())
