@@ -10,6 +10,7 @@ from cornet.eval.metrics import add_symmetric
 from cornet.geometry import Camera, Pose, axis_angle_to_matrix, project, random_rotation
 from cornet.pose.image_refine import (
     CornerEvidence,
+    ImageRefineSettings,
     consistent_with_corners,
     contour_points,
     gauss_newton_steps,
@@ -157,11 +158,42 @@ def test_poses_refined_in_step_end_where_each_refined_alone_ends(tless_models):
     pose, image = _scene(model, rng)
     gradient = image_gradients(image)
     starts = [_perturbed(pose, rng, 4.0, 0.03, model.diameter) for _ in range(4)]
-    together = refine_poses_to_image(model, starts, gradient, CAMERA, image=image)
+    unmerged = ImageRefineSettings(merge_within=None)
+    together = refine_poses_to_image(model, starts, gradient, CAMERA, unmerged, image=image)
     for start, result in zip(starts, together, strict=True):
-        alone = refine_to_image(model, start, gradient, CAMERA, image=image)
-        assert np.allclose(result.R, alone.R, atol=1e-9) and np.allclose(result.t, alone.t, atol=1e-6)
+        alone = refine_to_image(model, start, gradient, CAMERA, unmerged, image=image)
+        # Rendered together, each in its own tile: the same up to the rasteriser's rounding,
+        # which the choice of lines may carry to a tenth of a millimetre.
+        assert _error(model, result, alone) < 0.003
         assert _error(model, result, pose) < 0.7 * _error(model, start, pose)
+
+
+def test_poses_that_meet_while_refined_in_step_follow_one_another(tless_models, monkeypatch):
+    import cornet.pose.image_refine as image_refine
+
+    model = tless_models[8]
+    rng = np.random.default_rng(3)
+    pose, image = _scene(model, rng)
+    gradient = image_gradients(image)
+    start = _perturbed(pose, rng, 4.0, 0.03, model.diameter)
+    twin = _perturbed(start, rng, 0.2, 0.0005, model.diameter)
+    twins = [start, twin, _perturbed(pose, rng, 4.0, 0.03, model.diameter)]
+    rendered = []
+    contour_points_at = image_refine.contour_points_at
+
+    def counted(model, poses, *rest):
+        rendered.append(len(poses))
+        return contour_points_at(model, poses, *rest)
+
+    monkeypatch.setattr(image_refine, "contour_points_at", counted)
+    merged = refine_poses_to_image(model, twins, gradient, CAMERA, image=image)
+    merged_renders = sum(rendered)
+    rendered.clear()
+    apart = refine_poses_to_image(model, twins, gradient, CAMERA, ImageRefineSettings(merge_within=None), image=image)
+    assert merged[1] is merged[0]  # the twin followed its leader from the first round on
+    assert all(_error(model, m, a) < 0.003 for m, a in zip(merged, apart, strict=True))
+    assert _error(model, merged[0], pose) < 0.7 * _error(model, start, pose)
+    assert merged_renders < sum(rendered)
 
 
 def test_gauss_newton_recovers_a_small_shift_from_exact_correspondences(tless_models):

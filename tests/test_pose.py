@@ -14,7 +14,7 @@ from cornet.pose import PoseSettings, estimate_poses
 from cornet.pose.estimate import _one_per_instance
 from cornet.pose.image_refine import ImageRefineSettings, apex_cost
 from cornet.pose.ransac import Hypotheses, Matches, MatchRule, match_detections, point_weights, refine_poses
-from cornet.pose.score import score_poses
+from cornet.pose.score import score_poses, strongest_gradient, strongest_gradient_at
 from cornet.pose.simulate import facing_corners, noisy_detections, object_box, outlier_detections
 from cornet.render import RenderObject, TexturedPlane, get_renderer
 from cornet.symmetry import find_symmetries
@@ -171,6 +171,15 @@ def test_a_rough_corner_beside_a_false_one_is_found_once_enough_poses_are_refine
 
     errors = _best_pose_errors(tless_models[20], np.random.default_rng(7), 1, detections)
     assert errors[0] < 0.1
+
+
+@pytest.mark.parametrize("shape", [(18, 24, 4), (5, 3, 2), (9, 7)])
+def test_the_gradient_at_chosen_pixels_is_the_whole_images_sobel_there_borders_included(shape):
+    channels = np.random.default_rng(0).normal(size=shape).astype(np.float32)
+    ys, xs = (index.ravel() for index in np.indices(shape[:2]))
+    gx, gy = strongest_gradient(channels)
+    at_x, at_y = strongest_gradient_at(channels, ys, xs)
+    assert np.allclose(at_x, gx[ys, xs], atol=1e-5) and np.allclose(at_y, gy[ys, xs], atol=1e-5)
 
 
 def test_score_ranks_the_true_pose_above_perturbed_ones(tless_models):

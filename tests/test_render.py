@@ -120,6 +120,22 @@ def test_batched_depth_equals_single_renders(renderer, tless_models):
         assert np.abs(depth[k] - single.depth).max() < 0.05  # mm; float rounding only
 
 
+def test_batches_of_changing_sizes_give_what_each_tile_alone_gives(renderer, tless_models):
+    # The tiles' framebuffer grows with the largest batch and is reused by smaller ones: what a
+    # larger batch left in it must not show through.
+    model = tless_models[19]
+    rng = np.random.default_rng(2)
+    poses = [Pose(axis_angle_to_matrix(rng.normal(size=3), rng.uniform(0, 3)), [0, 0, 400.0]) for _ in range(9)]
+    cameras = [CAMERA.crop(70, 50, 160, 120)] * 9
+    alone = [renderer.render([RenderObject(model, p)], c).depth for p, c in zip(poses, cameras, strict=True)]
+    renderer.render_depth_normals([model] * 9, poses[::-1], cameras)  # every tile holds another pose now
+    for count in (2, 9, 1, 5):
+        depth, _ = renderer.render_depth_normals([model] * count, poses[:count], cameras[:count])
+        for k in range(count):
+            assert np.array_equal(depth[k] > 0, alone[k] > 0), (count, k)
+            assert np.abs(depth[k] - alone[k]).max() < 0.05, (count, k)  # mm; float rounding only
+
+
 def test_object_behind_the_camera_renders_nothing(renderer):
     out = renderer.render([RenderObject(box_mesh((50, 50, 50)), Pose(np.eye(3), [0, 0, -300.0]))], CAMERA)
     assert not out.depth.any() and np.all(out.instance == -1)

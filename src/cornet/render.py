@@ -266,6 +266,7 @@ class Renderer:
         )
         self._meshes: dict[int, _GpuMesh] = {}
         self._framebuffers: dict[tuple[str, int, int], object] = {}
+        self._tiles: dict[str, object] = {}
 
     @property
     def renderer_name(self) -> str:
@@ -320,6 +321,24 @@ class Renderer:
                     old.release()
                 self._framebuffers.clear()
             self._framebuffers[key] = fbo
+        return fbo
+
+    def _tile_framebuffer(self, kind: str, width: int, height: int):
+        """A framebuffer for tiles of ``kind`` at least ``width`` × ``height``: the last one
+        of that kind if it is large enough, else one as large as both (tile counts change
+        from call to call, and each new framebuffer cost more than its drawing)."""
+        fbo = self._tiles.get(kind)
+        if fbo is None or fbo.width < width or fbo.height < height:
+            if fbo is not None:
+                width, height = max(width, fbo.width), max(height, fbo.height)
+                attachments = (*fbo.color_attachments, fbo.depth_attachment)
+                fbo.release()
+                for attachment in attachments:
+                    attachment.release()
+            ctx = self._ctx
+            colour = ctx.renderbuffer((width, height), 4, dtype="f2" if kind.endswith("f2") else "f4")
+            fbo = ctx.framebuffer(color_attachments=[colour], depth_attachment=ctx.depth_renderbuffer((width, height)))
+            self._tiles[kind] = fbo
         return fbo
 
     # -- drawing ---------------------------------------------------------------------------
@@ -510,11 +529,12 @@ class Renderer:
             rows = math.ceil(n / columns)
             if precision not in ("f4", "f2"):
                 raise ValueError(f"precision must be 'f4' or 'f2'. Got {precision!r}")
-            fbo = self._framebuffer("tiles" if precision == "f4" else "tiles_f2", columns * width, rows * height)
+            used = (0, 0, columns * width, rows * height)
+            fbo = self._tile_framebuffer("tiles" if precision == "f4" else "tiles_f2", used[2], used[3])
             fbo.use()
             ctx.enable(moderngl.DEPTH_TEST)
             ctx.disable(moderngl.CULL_FACE)
-            fbo.clear(0.0, 0.0, 0.0, 0.0, depth=1.0)
+            fbo.clear(0.0, 0.0, 0.0, 0.0, depth=1.0, viewport=used)
             ctx.front_face = "cw"
             for k in range(n):
                 i = start + k
@@ -525,7 +545,7 @@ class Renderer:
                 mesh.geometry.render(moderngl.TRIANGLES, vertices=mesh.vertex_count)
             ctx.disable(moderngl.CULL_FACE)
             data = np.frombuffer(
-                fbo.read(components=4, dtype=precision), np.float32 if precision == "f4" else np.float16
+                fbo.read(viewport=used, components=4, dtype=precision), np.float32 if precision == "f4" else np.float16
             )
             tiles = data.reshape(rows, height, columns, width, 4).transpose(0, 2, 1, 3, 4)
             tiles = tiles.reshape(rows * columns, height, width, 4)[:n]

@@ -67,6 +67,11 @@ class ImageRefineSettings:
     # PoseSettings.tie_margin). At 2–4° the refinement from a pose 6° off drifted in depth on
     # some scenes (tests/test_image_refine.py).
     rerender_deg: float = 1.0
+    # Poses refined together that have come within this angle (degrees) and distance (mm) of
+    # one refined before them follow it from there on (one rendering and one set of lines for
+    # both): of the twelve refined per search in bench/pose.py, a fifth of the pairs end that
+    # close. None: each pose to its own end.
+    merge_within: tuple[float, float] | None = (0.5, 1.0)
     min_lines: int = 12  # fewer usable lines than this: stop (the pose is left as it is)
     # Lines whose two sides' colours separate by at least this (the mean probability of the
     # object's colours a few pixels inside the split minus outside) are placed by colour
@@ -121,10 +126,39 @@ def contour_points(
 ) -> ContourPoints:
     """Sample the outline of ``model`` rendered at ``pose``, and the creases whose normals
     turn by more than ``sharp_crease`` (Sobel magnitude of the normals; none by default)."""
-    windows = score_windows(model, [pose], camera, crop)
-    window, scale = windows.cameras[0], windows.scale[0]
-    depth, normals = get_renderer().render_depth_normals([model], [pose], [window])
-    depth, normals = depth[0], normals[0]
+    return contour_points_at(model, [pose], camera, crop, max_points, sharp_crease)[0]
+
+
+def contour_points_at(
+    model: CadModel,
+    poses: list[Pose],
+    camera: Camera,
+    crop: tuple[int, int],
+    max_points: int,
+    sharp_crease: float = np.inf,
+) -> list[ContourPoints]:
+    """:func:`contour_points` at each of ``poses``, rendered together (one read of the
+    framebuffer for all: its wait for the renderer, not the drawing, was the cost)."""
+    if not poses:
+        return []
+    windows = score_windows(model, poses, camera, crop)
+    depths, normals = get_renderer().render_depth_normals([model] * len(poses), poses, windows.cameras)
+    tiles = zip(depths, normals, windows.cameras, windows.scale, poses, strict=True)
+    return [_contour_points(d, n, w, s, pose, camera, max_points, sharp_crease) for d, n, w, s, pose in tiles]
+
+
+def _contour_points(
+    depth: np.ndarray,
+    normals: np.ndarray,
+    window: Camera,
+    scale: float,
+    pose: Pose,
+    camera: Camera,
+    max_points: int,
+    sharp_crease: float,
+) -> ContourPoints:
+    """The samples of one rendering: depth (h, w) mm and normals (h, w, 3) of ``window``, a
+    crop of ``camera`` magnified by ``scale``."""
     silhouette = (depth > 0).astype(np.float32)
     channels = np.concatenate([normals, 2.0 * silhouette[..., None]], axis=2).astype(np.float32)
     # Edge pixels on the object's side, where the depth gives the model point: the outline
@@ -415,17 +449,20 @@ def refine_poses_to_image(
     """:func:`refine_to_image` of each of ``poses``, in step: each round searches the lines
     of all poses at once and takes their Gauss–Newton steps together (the cost of a round
     lay more in its many small steps than in its arithmetic). Each pose ends where it ends
-    refined alone."""
+    refined alone, or where the one it came close to ends (``settings.merge_within``)."""
     poses = list(poses)
     contours: list[ContourPoints | None] = [None] * len(poses)
     rendered = list(poses)
     active = list(range(len(poses)))
+    leader = list(range(len(poses)))
     for half_range in settings.search_px:
+        if settings.merge_within is not None:
+            active = _merge_close(poses, active, leader, *settings.merge_within)
         stale = [k for k in active if contours[k] is None
                  or view_change(model, rendered[k], poses[k]) > np.radians(settings.rerender_deg)]  # fmt: skip
-        for k in stale:
-            contours[k] = contour_points(model, poses[k], camera, settings.crop, settings.max_points)
-            rendered[k] = poses[k]
+        fresh = contour_points_at(model, [poses[k] for k in stale], camera, settings.crop, settings.max_points)
+        for k, contour in zip(stale, fresh, strict=True):
+            contours[k], rendered[k] = contour, poses[k]
         for k in active:
             if k not in stale:
                 contours[k] = contours[k].moved(poses[k], camera)
@@ -465,7 +502,29 @@ def refine_poses_to_image(
                                        renumbered, camera, settings.huber_px)  # fmt: skip
             for k, pose in zip(active, moved, strict=True):
                 poses[k] = pose
-    return poses
+    return [poses[_root(leader, k)] for k in range(len(poses))]
+
+
+def _merge_close(poses: list[Pose], active: list[int], leader: list[int], degrees: float, mm: float) -> list[int]:
+    """The ``active`` poses left once each within ``degrees`` and ``mm`` of an earlier active
+    one follows it (``leader`` updated in place)."""
+    kept: list[int] = []
+    cosine = np.cos(np.radians(degrees))
+    for k in active:
+        near = [j for j in kept if np.linalg.norm(poses[k].t - poses[j].t) <= mm
+                and (np.trace(poses[k].R.T @ poses[j].R) - 1) / 2 >= cosine]  # fmt: skip
+        if near:
+            leader[k] = near[0]
+        else:
+            kept.append(k)
+    return kept
+
+
+def _root(leader: list[int], k: int) -> int:
+    """The pose that pose ``k`` follows, through any chain of merges."""
+    while leader[k] != k:
+        k = leader[k]
+    return k
 
 
 # χ² with 6 degrees of freedom (a pose), 95%: how much worse a pose may explain the detected

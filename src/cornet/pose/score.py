@@ -48,11 +48,25 @@ def strongest_gradient(channels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return np.take_along_axis(gx, strongest, 2)[..., 0], np.take_along_axis(gy, strongest, 2)[..., 0]
 
 
+def _reflect_101(index: np.ndarray, size: int) -> np.ndarray:
+    """Indices beyond [0, size) mirrored about the border pixel, as OpenCV's BORDER_REFLECT_101."""
+    index = np.abs(index)
+    return np.clip(np.where(index >= size, 2 * (size - 1) - index, index), 0, size - 1)
+
+
 def strongest_gradient_at(channels: np.ndarray, ys: np.ndarray, xs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """:func:`strongest_gradient` of ``channels`` (H, W, C) at the pixels (ys, xs) (N,) alone:
-    (gx, gy), each (N,)."""
-    gx = cv2.Sobel(channels, cv2.CV_32F, 1, 0, ksize=3)[ys, xs]  # (N, C)
-    gy = cv2.Sobel(channels, cv2.CV_32F, 0, 1, ksize=3)[ys, xs]
+    (gx, gy), each (N,). The 3 × 3 Sobel sums at those pixels only, the border mirrored
+    as OpenCV's (reflect 101): a few hundred outline samples of a window of many thousand
+    pixels."""
+    height, width = channels.shape[:2]
+    offsets = np.array([-1, 0, 1])
+    rows = _reflect_101(np.asarray(ys)[:, None] + offsets, height)  # (N, 3)
+    cols = _reflect_101(np.asarray(xs)[:, None] + offsets, width)
+    patches = channels.reshape(height, width, -1)[rows[:, :, None], cols[:, None, :]].astype(np.float32)
+    smooth, difference = np.array([1, 2, 1], np.float32), np.array([-1, 0, 1], np.float32)
+    gx = np.einsum("nijc,i,j->nc", patches, smooth, difference)  # (N, C)
+    gy = np.einsum("nijc,i,j->nc", patches, difference, smooth)
     strongest = np.argmax(gx * gx + gy * gy, axis=1)
     rows = np.arange(len(strongest))
     return gx[rows, strongest], gy[rows, strongest]
