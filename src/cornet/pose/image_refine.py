@@ -137,8 +137,8 @@ def contour_points_at(
     max_points: int,
     sharp_crease: float = np.inf,
 ) -> list[ContourPoints]:
-    """:func:`contour_points` at each of ``poses``, rendered together (one read of the
-    framebuffer for all: its wait for the renderer, not the drawing, was the cost)."""
+    """:func:`contour_points` at each of ``poses``, rendered together: one framebuffer's
+    tiles and one read for all."""
     if not poses:
         return []
     windows = score_windows(model, poses, camera, crop)
