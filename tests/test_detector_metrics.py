@@ -61,6 +61,21 @@ def test_a_mirrored_prediction_is_counted_as_one():
     assert breakdown.rows()[0].mirrored == pytest.approx(0.5)
 
 
+def test_arms_read_on_the_wrong_sides_of_the_apex_are_counted_as_reversed():
+    angles = np.radians([90.0, -20.0, 200.0])  # no symmetry in the image for another order to match
+    plus = np.stack([np.cos(angles), np.sin(angles)], axis=1) * np.array([20.0, 15.0, 25.0])[:, None]
+    truth = np.concatenate([[[100.0, 100.0]], 100.0 + plus, 100.0 - 0.6 * plus])
+    turned = truth[[0, 4, 5, 3, 1, 2, 6]]  # axes 1 and 2 reversed: the corner turned 180° about a3
+    mirrored = truth[[0, 1, 3, 2, 4, 6, 5]]
+    noisy = truth + np.random.default_rng(0).normal(0.0, 2.0, truth.shape)
+    breakdown = PointBreakdown()
+    breakdown.add(np.full(3, 0.9), np.stack([turned, mirrored + 60.0, noisy + 120.0]),
+                  np.stack([truth, truth + 60.0, truth + 120.0]), np.ones(3))  # fmt: skip
+    assert breakdown.reversed == [True, False, False]
+    assert breakdown.rows()[0].reversed == pytest.approx(1 / 3)
+    assert "| arms reversed |" in format_breakdown("val", breakdown.rows())
+
+
 def test_a_detector_trained_on_any_order_is_measured_under_all_six():
     truth = _corner()
     mirrored = truth[list(MIRRORED[1])]

@@ -23,6 +23,7 @@ and Σ1 maps the frame (a1, a2, a3) to (a2, a3, a1): on point indices [0, 2, 3, 
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import math
 from dataclasses import dataclass
 
@@ -44,6 +45,27 @@ MIRRORED = tuple(np.array([0, 1, 3, 2, 4, 6, 5])[p] for p in PERMUTATIONS)
 not always tell its handedness (a convex corner and a concave one can look alike), so a
 detector may label the right points in a mirrored order."""
 ALL_ORDERS = PERMUTATIONS + MIRRORED
+
+
+def _reversed_orders() -> tuple[np.ndarray, ...]:
+    """The relabellings by the rotations of the corner's frame that reverse some axes (a_k →
+    −a_σ(k), two or none of them reversed, σ even or odd to match): 21, the 24 rotations that
+    map the seven points onto themselves (an octahedron and its centre) less the three cyclic."""
+    orders = []
+    for perm in itertools.permutations(range(3)):
+        parity = 1 if sum(perm[i] > perm[j] for i in range(3) for j in range(i + 1, 3)) % 2 == 0 else -1
+        for signs in itertools.product((1, -1), repeat=3):
+            if parity * np.prod(signs) == 1 and min(signs) < 0:
+                plus = [(1 if s > 0 else 4) + perm[k] for k, s in enumerate(signs)]
+                minus = [(4 if s > 0 else 1) + perm[k] for k, s in enumerate(signs)]
+                orders.append(np.array([0, *plus, *minus]))
+    return tuple(orders)
+
+
+REVERSED = _reversed_orders()
+"""Relabellings that swap the points p + s·a and p − s·a of some axes: seven points read with
+their arms on the wrong sides of the apex are the image of a corner turned by one of these
+rotations. Neither the loss nor the pose search forgives them; the breakdown counts them."""
 LABEL_ORDERS = {"cyclic": PERMUTATIONS, "any": ALL_ORDERS}
 """The relabellings a detector's loss forgives, by name; the pose search must then try them all."""
 

@@ -13,7 +13,10 @@ detection per positive, nearest first). For each detected positive, under its be
 the apex error; for each of the six arms (apex → control point) the angle between the
 predicted and the true arm in the image and the length factor (predicted / true length, or its
 inverse, whichever is ≥ 1); and whether a mirrored order (two axes swapped, which no rotation
-of the corner gives and the pose search never tries) would fit better. Grouped by the
+of the corner gives and the pose search never tries) would fit better, and whether the arms
+were read on the wrong sides of the apex: a relabelling of ``cornet.corners.REVERSED``
+(p + s·a and p − s·a of some axes swapped) fits at least a fifth better than every forgiven
+and every mirrored order (random errors as large as a detector's give that one time in a thousand). Grouped by the
 corner's visible fraction, since partly hidden corners are where a detector is expected to do
 worst, and by its mean projected arm length (far, middle, near corners).
 """
@@ -26,7 +29,7 @@ import numpy as np
 from scipy.optimize import linear_sum_assignment
 from torchvision.ops import box_iou
 
-from cornet.corners import MIRRORED, PERMUTATIONS
+from cornet.corners import MIRRORED, PERMUTATIONS, REVERSED
 
 
 def order_errors(predicted: np.ndarray, truth: np.ndarray, orders=PERMUTATIONS) -> np.ndarray:
@@ -71,6 +74,17 @@ class BreakdownRow:
     length_median: float  # factor ≥ 1, over arms
     length_p90: float
     mirrored: float  # share of detected positives that a mirrored order fits better
+    reversed: float  # share of detected positives whose arms a REVERSED relabelling fits a fifth better
+
+
+# A reversed relabelling must fit this much better to count: with 21 of them to choose from,
+# "better" alone would count noise (simulated points with a detector's 14 px error and no
+# reversal: 0.1% counted at 0.8).
+_REVERSED_MARGIN = 0.8
+
+
+def _share(flags: list[bool], among: np.ndarray) -> float:
+    return float(np.asarray(flags)[among].mean()) if among.any() else float("nan")
 
 
 def _quantile(values: list[float] | np.ndarray, q: float) -> float:
@@ -92,6 +106,7 @@ class PointBreakdown:
     angles: list[np.ndarray] = field(default_factory=list)  # (6,) per detected positive
     lengths: list[np.ndarray] = field(default_factory=list)
     mirrored: list[bool] = field(default_factory=list)
+    reversed: list[bool] = field(default_factory=list)
     detected_visible: list[float] = field(default_factory=list)
     detected_arm_px: list[float] = field(default_factory=list)
 
@@ -114,7 +129,10 @@ class PointBreakdown:
                 self.apex_errors.append(float(np.linalg.norm(predicted[0] - gt_points[g, 0])))
                 self.angles.append(angles)
                 self.lengths.append(lengths)
-                self.mirrored.append(bool(order_errors(chosen[d], gt_points[g], MIRRORED).min() < errors.min()))
+                mirrored_error = order_errors(chosen[d], gt_points[g], MIRRORED).min()
+                self.mirrored.append(bool(mirrored_error < errors.min()))
+                reversed_error = order_errors(chosen[d], gt_points[g], REVERSED).min()
+                self.reversed.append(bool(reversed_error < _REVERSED_MARGIN * min(errors.min(), mirrored_error)))
                 self.detected_visible.append(float(gt_visible[g]))
                 self.detected_arm_px.append(float(arm_px[g]))
         self.visible.extend(float(v) for v in gt_visible)
@@ -136,7 +154,8 @@ class PointBreakdown:
             angle_p90=_quantile(angles, 90),
             length_median=_quantile(lengths, 50),
             length_p90=_quantile(lengths, 90),
-            mirrored=float(np.asarray(self.mirrored)[detected_among].mean()) if detected_among.any() else float("nan"),
+            mirrored=_share(self.mirrored, detected_among),
+            reversed=_share(self.reversed, detected_among),
         )
 
     def rows(self) -> list[BreakdownRow]:
@@ -163,14 +182,14 @@ def format_breakdown(name: str, rows: list[BreakdownRow]) -> str:
     """A Markdown table of :meth:`PointBreakdown.rows`."""
     lines = [
         f"| {name} | positives | detected | 7-point px median / p90 | apex px median "
-        "| arm angle ° median / p90 | arm length × median / p90 | mirrored fits better |",
-        "|---|---|---|---|---|---|---|---|",
+        "| arm angle ° median / p90 | arm length × median / p90 | mirrored fits better | arms reversed |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         lines.append(
             f"| {r.group} | {r.positives} | {r.detected:.1%} | {r.point_median:.1f} / {r.point_p90:.1f} "
             f"| {r.apex_median:.1f} | {r.angle_median:.1f} / {r.angle_p90:.1f} "
-            f"| {r.length_median:.2f} / {r.length_p90:.2f} | {r.mirrored:.0%} |"
+            f"| {r.length_median:.2f} / {r.length_p90:.2f} | {r.mirrored:.0%} | {r.reversed:.0%} |"
         )
     return "\n".join(lines)
 
