@@ -1,0 +1,113 @@
+"""Which corners a point refiner reads with its arms reversed, by the convexity of their edges.
+
+    python bench/reversed_arms.py --refiner runs/NAME/refiner.pt [--data data/val_new]
+                                  [--images 30] [--figure reversed.png]
+
+For every labelled positive of the first ``--images`` images of ``--data`` (a dataset of
+``cornet synth``), the refiner reads the corner from a patch centred on the label's apex moved
+by σ 3 px (as ``cornet train-refiner`` validates); the reading counts as *reversed* when a
+relabelling of ``cornet.corners.REVERSED`` (p + s·a and p − s·a of some axes swapped) fits it a
+fifth better than every cyclic and mirrored order, the rule of the detector's breakdown
+(``cornet train --eval-only``). Prints the share by the number of the corner's convex edges
+(``Corners.edge_convex``, from the dataset's own models) and by object; ``--figure`` draws
+reversed readings of corners with at most one convex edge (label: thick, green for p + s·a,
+red for p − s·a; reading: thin, cyan and magenta).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import warnings
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from cornet.corners import LABEL_ORDERS, MIRRORED, REVERSED, extract_corners
+from cornet.data.corner_dataset import MIN_SEPARATION, separate
+from cornet.detector.checkpoint import load_refiner
+from cornet.detector.metrics import order_errors
+from cornet.io import read_image, write_image
+from cornet.mesh import MeshWarning, load_mesh
+
+
+def _labelled_images(root: Path, count: int):
+    """(rgb path, positives) of the first ``count`` images, positives as in read_corner_samples."""
+    found = 0
+    for scene in sorted(p for p in (root / "train_synth").iterdir() if p.name.isdigit()):
+        corners = json.loads((scene / "scene_corners.json").read_text())["images"]
+        for im_id, labels in sorted(corners.items(), key=lambda kv: int(kv[0])):
+            if found == count:
+                return
+            found += 1
+            rgb = next(p for p in (scene / "rgb").glob(f"{int(im_id):06d}.*"))
+            yield rgb, separate([c for c in labels if c["positive"]], MIN_SEPARATION)
+
+
+def _drawn(image: np.ndarray, truth: np.ndarray, reading: np.ndarray, zoom: int = 2, half: int = 64) -> np.ndarray:
+    padded = cv2.copyMakeBorder(image, half, half, half, half, cv2.BORDER_CONSTANT)
+    x0, y0 = np.round(truth[0]).astype(int) - half
+    tile = cv2.resize(padded[y0 + half : y0 + 3 * half, x0 + half : x0 + 3 * half], None, fx=zoom, fy=zoom,
+                      interpolation=cv2.INTER_NEAREST)  # fmt: skip
+
+    def at(point: np.ndarray) -> tuple[int, int]:
+        return int((point[0] - x0) * zoom), int((point[1] - y0) * zoom)
+
+    label, read = (truth, 3, (0, 220, 0), (230, 0, 0)), (reading, 1, (0, 255, 255), (255, 0, 255))
+    for points, width, plus, minus in (label, read):
+        for k in range(1, 7):
+            cv2.line(tile, at(points[0]), at(points[k]), plus if k <= 3 else minus, width, cv2.LINE_AA)
+    return tile
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser()
+    parser.add_argument("--refiner", required=True)
+    parser.add_argument("--data", default="data/val_new")
+    parser.add_argument("--images", type=int, default=30)
+    parser.add_argument("--figure")
+    args = parser.parse_args()
+    warnings.simplefilter("ignore", MeshWarning)
+    refiner, _ = load_refiner(args.refiner)
+    forgiven = LABEL_ORDERS[refiner.config.label_orders]
+    root = Path(args.data)
+    corners = {}  # obj id → its Corners, in the order of the labels' corner ids
+    rng = np.random.default_rng(0)
+    rows, tiles = [], []
+    for rgb, labels in _labelled_images(root, args.images):
+        if not labels:
+            continue
+        image = read_image(rgb)
+        truth = np.array([np.reshape(c["keypoints"], (7, 3))[:, :2] for c in labels], np.float64)
+        start = truth.copy()
+        start[:, 0] += rng.normal(0.0, 3.0, (len(truth), 2))
+        readings = refiner.refine(image, start, detector_share=0.0)
+        for label, reading, true in zip(labels, readings, truth, strict=True):
+            obj_id = label["obj_id"]
+            if obj_id not in corners:
+                corners[obj_id] = extract_corners(load_mesh(root / "models" / f"obj_{obj_id:06d}.ply"))
+            convex_edges = int(corners[obj_id].edge_convex[label["corner_id"]].sum())
+            best = min(order_errors(reading, true, forgiven).min(), order_errors(reading, true, MIRRORED).min())
+            reversed_ = bool(order_errors(reading, true, REVERSED).min() < 0.8 * best)
+            rows.append((obj_id, convex_edges, reversed_))
+            if args.figure and reversed_ and convex_edges <= 1 and len(tiles) < 4:
+                tiles.append(_drawn(image, true, reading))
+    table = np.array(rows)
+    print(f"{len(table)} labelled positives of {args.data}, {table[:, 2].mean():.0%} read with arms reversed")
+    print("| convex edges | positives | arms reversed |\n|---|---|---|")
+    for edges in range(4):
+        among = table[:, 1] == edges
+        if among.any():
+            print(f"| {edges} | {among.sum()} | {table[among, 2].mean():.0%} |")
+    print("| object | positives | arms reversed |\n|---|---|---|")
+    for obj_id in sorted(set(table[:, 0])):
+        among = table[:, 0] == obj_id
+        print(f"| {obj_id} | {among.sum()} | {table[among, 2].mean():.0%} |")
+    if args.figure and tiles:
+        write_image(args.figure, np.hstack(tiles))
+        print(f"wrote {args.figure}")
+
+
+if __name__ == "__main__":
+    main()
