@@ -7,9 +7,10 @@ For every labelled positive of the first ``--images`` images of ``--data`` (a da
 ``cornet synth``), the refiner reads the corner from a patch centred on the label's apex moved
 by σ 3 px (as ``cornet train-refiner`` validates); the reading counts as *reversed* when a
 relabelling of ``cornet.corners.REVERSED`` (p + s·a and p − s·a of some axes swapped) fits it a
-fifth better than every cyclic and mirrored order, the rule of the detector's breakdown
-(``cornet train --eval-only``). Prints the share by the number of the corner's convex edges
-(``Corners.edge_convex``, from the dataset's own models) and by object; ``--figure`` draws
+fifth better than every cyclic and mirrored order (``cornet.detector.metrics.arms_reversed``,
+the rule of the detector's breakdown in ``cornet train --eval-only``). Prints the share by
+the number of the corner's convex edges (``Corners.edge_convex``, from the dataset's own
+models) and by object; ``--figure`` draws
 reversed readings of corners with at most one convex edge (label: thick, green for p + s·a,
 red for p − s·a; reading: thin, cyan and magenta).
 """
@@ -24,10 +25,10 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from cornet.corners import LABEL_ORDERS, MIRRORED, REVERSED, extract_corners
+from cornet.corners import LABEL_ORDERS, extract_corners
 from cornet.data.corner_dataset import MIN_SEPARATION, separate
 from cornet.detector.checkpoint import load_refiner
-from cornet.detector.metrics import order_errors
+from cornet.detector.metrics import arms_reversed
 from cornet.io import read_image, write_image
 from cornet.mesh import MeshWarning, load_mesh
 
@@ -88,8 +89,7 @@ def main() -> None:
             if obj_id not in corners:
                 corners[obj_id] = extract_corners(load_mesh(root / "models" / f"obj_{obj_id:06d}.ply"))
             convex_edges = int(corners[obj_id].edge_convex[label["corner_id"]].sum())
-            best = min(order_errors(reading, true, forgiven).min(), order_errors(reading, true, MIRRORED).min())
-            reversed_ = bool(order_errors(reading, true, REVERSED).min() < 0.8 * best)
+            reversed_ = arms_reversed(reading, true, forgiven)
             rows.append((obj_id, convex_edges, reversed_))
             if args.figure and reversed_ and convex_edges <= 1 and len(tiles) < 4:
                 tiles.append(_drawn(image, true, reading))

@@ -83,6 +83,14 @@ class BreakdownRow:
 _REVERSED_MARGIN = 0.8
 
 
+def arms_reversed(predicted: np.ndarray, truth: np.ndarray, orders=PERMUTATIONS) -> bool:
+    """Whether the arms of ``predicted`` (7, 2) lie on the wrong sides of the apex of ``truth``
+    (7, 2): some relabelling of ``REVERSED`` fits it ``_REVERSED_MARGIN`` times better than
+    every one of ``orders`` and of the mirrored ones."""
+    best = min(order_errors(predicted, truth, orders).min(), order_errors(predicted, truth, MIRRORED).min())
+    return bool(order_errors(predicted, truth, REVERSED).min() < _REVERSED_MARGIN * best)
+
+
 def _share(flags: list[bool], among: np.ndarray) -> float:
     return float(np.asarray(flags)[among].mean()) if among.any() else float("nan")
 
@@ -129,10 +137,8 @@ class PointBreakdown:
                 self.apex_errors.append(float(np.linalg.norm(predicted[0] - gt_points[g, 0])))
                 self.angles.append(angles)
                 self.lengths.append(lengths)
-                mirrored_error = order_errors(chosen[d], gt_points[g], MIRRORED).min()
-                self.mirrored.append(bool(mirrored_error < errors.min()))
-                reversed_error = order_errors(chosen[d], gt_points[g], REVERSED).min()
-                self.reversed.append(bool(reversed_error < _REVERSED_MARGIN * min(errors.min(), mirrored_error)))
+                self.mirrored.append(bool(order_errors(chosen[d], gt_points[g], MIRRORED).min() < errors.min()))
+                self.reversed.append(arms_reversed(chosen[d], gt_points[g], self.orders))
                 self.detected_visible.append(float(gt_visible[g]))
                 self.detected_arm_px.append(float(arm_px[g]))
         self.visible.extend(float(v) for v in gt_visible)
