@@ -29,6 +29,7 @@ from cornet.corners import LABEL_ORDERS, extract_corners
 from cornet.data.corner_dataset import MIN_SEPARATION, separate
 from cornet.detector.checkpoint import load_refiner
 from cornet.detector.metrics import arms_reversed
+from cornet.errors import CornetError
 from cornet.io import read_image, write_image
 from cornet.mesh import MeshWarning, load_mesh
 
@@ -70,7 +71,12 @@ def main() -> None:
     parser.add_argument("--figure")
     args = parser.parse_args()
     warnings.simplefilter("ignore", MeshWarning)
-    refiner, _ = load_refiner(args.refiner)
+    if not (Path(args.data) / "train_synth").is_dir():
+        raise SystemExit(f"{args.data}: no train_synth folder; make the dataset with `cornet synth --out {args.data}`")
+    try:
+        refiner, _ = load_refiner(args.refiner)
+    except CornetError as error:
+        raise SystemExit(str(error)) from None
     forgiven = LABEL_ORDERS[refiner.config.label_orders]
     root = Path(args.data)
     corners = {}  # obj id → its Corners, in the order of the labels' corner ids
