@@ -18,7 +18,6 @@ red for p − s·a; reading: thin, cyan and magenta).
 from __future__ import annotations
 
 import argparse
-import json
 import warnings
 from pathlib import Path
 
@@ -26,25 +25,12 @@ import cv2
 import numpy as np
 
 from cornet.corners import LABEL_ORDERS, extract_corners
-from cornet.data.corner_dataset import MIN_SEPARATION, separate
+from cornet.data.corner_dataset import read_corner_samples
 from cornet.detector.checkpoint import load_refiner
 from cornet.detector.metrics import arms_reversed
 from cornet.errors import CornetError
 from cornet.io import read_image, write_image
 from cornet.mesh import MeshWarning, load_mesh
-
-
-def _labelled_images(root: Path, count: int):
-    """(rgb path, positives) of the first ``count`` images, positives as in read_corner_samples."""
-    found = 0
-    for scene in sorted(p for p in (root / "train_synth").iterdir() if p.name.isdigit()):
-        corners = json.loads((scene / "scene_corners.json").read_text())["images"]
-        for im_id, labels in sorted(corners.items(), key=lambda kv: int(kv[0])):
-            if found == count:
-                return
-            found += 1
-            rgb = next(p for p in (scene / "rgb").glob(f"{int(im_id):06d}.*"))
-            yield rgb, separate([c for c in labels if c["positive"]], MIN_SEPARATION)
 
 
 def _drawn(image: np.ndarray, truth: np.ndarray, reading: np.ndarray, zoom: int = 2, half: int = 64) -> np.ndarray:
@@ -71,10 +57,9 @@ def main() -> None:
     parser.add_argument("--figure")
     args = parser.parse_args()
     warnings.simplefilter("ignore", MeshWarning)
-    if not (Path(args.data) / "train_synth").is_dir():
-        raise SystemExit(f"{args.data}: no train_synth folder; make the dataset with `cornet synth --out {args.data}`")
     try:
         refiner, _ = load_refiner(args.refiner)
+        samples, _ = read_corner_samples(args.data)
     except CornetError as error:
         raise SystemExit(str(error)) from None
     forgiven = LABEL_ORDERS[refiner.config.label_orders]
@@ -82,19 +67,18 @@ def main() -> None:
     corners = {}  # obj id → its Corners, in the order of the labels' corner ids
     rng = np.random.default_rng(0)
     rows, tiles = [], []
-    for rgb, labels in _labelled_images(root, args.images):
-        if not labels:
+    for sample in samples[: args.images]:
+        if not len(sample.points):
             continue
-        image = read_image(rgb)
-        truth = np.array([np.reshape(c["keypoints"], (7, 3))[:, :2] for c in labels], np.float64)
+        image = read_image(sample.rgb_path)
+        truth = sample.points.astype(np.float64)
         start = truth.copy()
         start[:, 0] += rng.normal(0.0, 3.0, (len(truth), 2))
         readings = refiner.refine(image, start, detector_share=0.0)
-        for label, reading, true in zip(labels, readings, truth, strict=True):
-            obj_id = label["obj_id"]
+        for obj_id, corner_id, reading, true in zip(sample.obj_ids, sample.corner_ids, readings, truth, strict=True):
             if obj_id not in corners:
                 corners[obj_id] = extract_corners(load_mesh(root / "models" / f"obj_{obj_id:06d}.ply"))
-            convex_edges = int(corners[obj_id].edge_convex[label["corner_id"]].sum())
+            convex_edges = int(corners[obj_id].edge_convex[corner_id].sum())
             reversed_ = arms_reversed(reading, true, forgiven)
             rows.append((obj_id, convex_edges, reversed_))
             if args.figure and reversed_ and convex_edges <= 1 and len(tiles) < 4:

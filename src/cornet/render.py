@@ -301,21 +301,23 @@ class Renderer:
             for resource in (*cached.buffers, cached.shaded, cached.geometry):
                 resource.release()
 
+    def _new_framebuffer(self, kind: str, width: int, height: int):
+        ctx = self._ctx
+        if kind == "scene":
+            attachments = [
+                ctx.renderbuffer((width, height), 4),
+                ctx.renderbuffer((width, height), 4, dtype="f4"),
+                ctx.renderbuffer((width, height), 1, dtype="f4"),
+            ]
+        else:  # "geometry", "tiles" (f4) and "tiles_f2": normal and camera z
+            attachments = [ctx.renderbuffer((width, height), 4, dtype="f2" if kind.endswith("f2") else "f4")]
+        return ctx.framebuffer(color_attachments=attachments, depth_attachment=ctx.depth_renderbuffer((width, height)))
+
     def _framebuffer(self, kind: str, width: int, height: int):
         key = (kind, width, height)
         fbo = self._framebuffers.get(key)
         if fbo is None:
-            ctx = self._ctx
-            if kind == "scene":
-                attachments = [
-                    ctx.renderbuffer((width, height), 4),
-                    ctx.renderbuffer((width, height), 4, dtype="f4"),
-                    ctx.renderbuffer((width, height), 1, dtype="f4"),
-                ]
-            else:  # "geometry", "tiles" (f4) and "tiles_f2": normal and camera z
-                attachments = [ctx.renderbuffer((width, height), 4, dtype="f2" if kind.endswith("f2") else "f4")]
-            depth = ctx.depth_renderbuffer((width, height))
-            fbo = ctx.framebuffer(color_attachments=attachments, depth_attachment=depth)
+            fbo = self._new_framebuffer(kind, width, height)
             if len(self._framebuffers) > 8:  # keep memory bounded across many image sizes
                 for old in self._framebuffers.values():
                     old.release()
@@ -335,10 +337,7 @@ class Renderer:
                 fbo.release()
                 for attachment in attachments:
                     attachment.release()
-            ctx = self._ctx
-            colour = ctx.renderbuffer((width, height), 4, dtype="f2" if kind.endswith("f2") else "f4")
-            fbo = ctx.framebuffer(color_attachments=[colour], depth_attachment=ctx.depth_renderbuffer((width, height)))
-            self._tiles[kind] = fbo
+            fbo = self._tiles[kind] = self._new_framebuffer(kind, width, height)
         return fbo
 
     # -- drawing ---------------------------------------------------------------------------

@@ -25,13 +25,15 @@ MIN_SEPARATION = 0.35
 @dataclass(frozen=True)
 class CornerSample:
     """One image's corners: boxes (N, 4) [x0, y0, x1, y1], points (N, 7, 2), obj ids (N,),
-    visible fractions (N,)."""
+    visible fractions (N,), and each one's index among its model's corners (N,; None where
+    not known)."""
 
     rgb_path: Path
     boxes: np.ndarray
     points: np.ndarray
     obj_ids: np.ndarray
     visible: np.ndarray
+    corner_ids: np.ndarray | None = None
 
 
 def separate(corners: list[dict], min_separation: float) -> list[dict]:
@@ -100,7 +102,8 @@ def read_corner_samples(
             )
             obj_ids = np.array([c["obj_id"] for c in positives], np.int64)
             visible = np.array([c["visible_fraction"] for c in positives], np.float32)
-            samples.append(CornerSample(rgb, boxes, points, obj_ids, visible))
+            corner_ids = np.array([c["corner_id"] for c in positives], np.int64)
+            samples.append(CornerSample(rgb, boxes, points, obj_ids, visible, corner_ids))
     if not samples:
         raise InputError(f"{split_dir}: no complete scene with corner labels")
     return samples, float(spacing)
