@@ -13,8 +13,23 @@ from cornet.geometry import Camera, GeometryError, Pose, axis_angle_to_matrix, p
 from cornet.pose import PoseSettings, estimate_poses
 from cornet.pose.estimate import _one_per_instance
 from cornet.pose.image_refine import ImageRefineSettings, apex_cost
-from cornet.pose.ransac import Hypotheses, Matches, MatchRule, match_detections, point_weights, refine_poses
-from cornet.pose.score import score_poses, strongest_gradient, strongest_gradient_at
+from cornet.pose.ransac import (
+    Hypotheses,
+    Matches,
+    MatchRule,
+    cluster_poses,
+    match_detections,
+    point_weights,
+    refine_poses,
+)
+from cornet.pose.score import (
+    gradient_score,
+    occupied_box,
+    score_poses,
+    score_windows,
+    strongest_gradient,
+    strongest_gradient_at,
+)
 from cornet.pose.simulate import facing_corners, noisy_detections, object_box, outlier_detections
 from cornet.render import RenderObject, TexturedPlane, get_renderer
 from cornet.symmetry import find_symmetries
@@ -193,6 +208,61 @@ def test_score_ranks_the_true_pose_above_perturbed_ones(tless_models):
         perturbed.append(Pose(R, pose.t + rng.normal(0, 8, 3)))
     scores, _, _ = score_poses(model, [pose, *perturbed], image, CAMERA)
     assert scores[0] > scores[1:].max()
+
+
+def test_a_score_taken_on_the_renderings_box_is_the_whole_windows_correlation(tless_models):
+    # gradient_score works on the rendering's box (occupied_box) alone; the module's formula
+    # over the whole window, empty pixels and a random image gradient around it, is the reference.
+    model = tless_models[26]
+    pose = Pose(axis_angle_to_matrix([0.3, 1.0, 0.2], 1.1), np.array([10.0, -5.0, 650.0]))
+    window = score_windows(model, [pose], CAMERA, (160, 120)).cameras[0]
+    depth, normals = get_renderer().render_depth_normals([model], [pose], [window])
+    pad = ((12, 9), (7, 15))
+    depth, normals = np.pad(depth[0], pad), np.pad(normals[0], (*pad, (0, 0)))
+    ix, iy = np.random.default_rng(1).normal(size=(2, *depth.shape)).astype(np.float32)
+    channels = np.dstack([normals, 2.0 * (depth > 0)]).astype(np.float32)
+    rx, ry = strongest_gradient(channels)
+    rendered = np.hypot(rx, ry)
+    edges = rendered > 0.1 * rendered.max()
+    expected = np.abs(ix * rx + iy * ry)[edges].sum() / np.sqrt(
+        (ix**2 + iy**2)[edges].sum() * (rendered**2)[edges].sum()
+    )
+    assert gradient_score(ix, iy, depth, normals) == pytest.approx(expected, rel=1e-5)
+
+
+def test_the_occupied_box_holds_the_mask_and_a_margin_within_the_array():
+    mask = np.zeros((20, 30), bool)
+    assert occupied_box(mask) is None
+    mask[5:8, 1:4] = True
+    rows, cols = occupied_box(mask, margin=2)
+    assert (rows.start, rows.stop, cols.start, cols.stop) == (3, 10, 0, 6)
+    assert mask[rows, cols].sum() == mask.sum()
+
+
+def test_clustering_keeps_the_representatives_of_a_greedy_pass_pose_by_pose():
+    rng = np.random.default_rng(4)
+    centres = [(random_rotation(rng), rng.normal(0, 40, 3)) for _ in range(12)]
+    R, t = [], []
+    for _ in range(400):  # several blocks of the clustering, most poses near some centre
+        rotation, translation = centres[rng.integers(len(centres))]
+        R.append(axis_angle_to_matrix(rng.normal(size=3), np.radians(rng.uniform(0, 8))) @ rotation)
+        t.append(translation + rng.normal(0, 4, 3))
+    R, t, priority = np.array(R), np.array(t), rng.uniform(size=400)
+    angle, distance = np.radians(5.0), 6.0
+
+    def pose_by_pose(limit):
+        chosen = []
+        for k in np.argsort(-priority, kind="stable"):
+            if not any(rotation_angle(R[k], R[j]) < angle and np.linalg.norm(t[k] - t[j]) < distance for j in chosen):
+                chosen.append(int(k))
+            if limit is not None and len(chosen) >= limit:
+                break
+        return chosen
+
+    for limit in (None, 30):
+        expected = pose_by_pose(limit)
+        assert len(expected) > 64 or limit is not None
+        assert cluster_poses(R, t, priority, angle, distance, limit).tolist() == expected
 
 
 def test_two_instances_give_two_poses(tless_models):

@@ -504,7 +504,8 @@ class Renderer:
         bytes to read back, enough for silhouettes and edges.
 
         Returns:
-            depth (N, h, w) float32 mm (0 where empty) and normals (N, h, w, 3) float32.
+            depth (N, h, w) float32 mm (0 where empty) and normals (N, h, w, 3) float32, views
+            of one (N, h, w, 4) array.
         """
         import moderngl
 
@@ -519,8 +520,7 @@ class Renderer:
         columns = max(1, min(count, MAX_FRAMEBUFFER // width))
         rows_per_pass = max(1, MAX_FRAMEBUFFER // height)
         per_pass = columns * rows_per_pass
-        depth = np.zeros((count, height, width), np.float32)
-        normals = np.zeros((count, height, width, 3), np.float32)
+        tiles = np.empty((count, height, width, 4), np.float32)
         ctx = self._ctx
         program = self._geometry_program
         for start in range(0, count, per_pass):
@@ -546,11 +546,12 @@ class Renderer:
             data = np.frombuffer(
                 fbo.read(viewport=used, components=4, dtype=precision), np.float32 if precision == "f4" else np.float16
             )
-            tiles = data.reshape(rows, height, columns, width, 4).transpose(0, 2, 1, 3, 4)
-            tiles = tiles.reshape(rows * columns, height, width, 4)[:n]
-            depth[start : start + n] = tiles[..., 3]
-            normals[start : start + n] = tiles[..., :3]
-        return depth, normals
+            grid = data.reshape(rows, height, columns, width, 4)
+            for row in range(rows):  # one converting copy per row of tiles, into place
+                first = start + row * columns
+                last = min(first + columns, start + n)
+                tiles[first:last] = grid[row, :, : last - first].transpose(1, 0, 2, 3)
+        return tiles[..., 3], tiles[..., :3]
 
 
 def _load_triton_first() -> None:

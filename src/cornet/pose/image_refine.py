@@ -41,7 +41,7 @@ import numpy as np
 from cornet.corners import Corners
 from cornet.geometry import Camera, Pose, project, project_points, twist_jacobian
 from cornet.mesh import CadModel
-from cornet.pose.score import score_poses, score_windows, strongest_gradient, strongest_gradient_at
+from cornet.pose.score import occupied_box, score_poses, score_windows, strongest_gradient, strongest_gradient_at
 from cornet.pose.simulate import facing_corners
 from cornet.render import get_renderer
 
@@ -163,11 +163,14 @@ def _contour_points(
     channels = np.concatenate([normals, 2.0 * silhouette[..., None]], axis=2).astype(np.float32)
     # Edge pixels on the object's side, where the depth gives the model point: the outline
     # and sharp creases (normals turning by more than ~40° across a pixel), not the soft
-    # shading of fillets, whose image edges are weak and shifted.
-    outline = np.hypot(*strongest_gradient(2.0 * silhouette)) > 1.0
-    edges = outline
-    if np.isfinite(sharp_crease):  # creases need every pixel's gradient; the outline only its samples'
-        edges = outline | (np.hypot(*strongest_gradient(channels)) > sharp_crease)
+    # shading of fillets, whose image edges are weak and shifted. Found on the object's box.
+    box = occupied_box(depth > 0)
+    outline = np.zeros(depth.shape, bool)
+    if box is not None:
+        outline[box] = np.hypot(*strongest_gradient(2.0 * silhouette[box])) > 1.0
+    edges = outline.copy()
+    if np.isfinite(sharp_crease) and box is not None:  # creases need every pixel's gradient
+        edges[box] |= np.hypot(*strongest_gradient(channels[box])) > sharp_crease
     ys, xs = np.nonzero(edges & (depth > 0))
     if len(xs) == 0:
         empty = np.zeros((0, 3))

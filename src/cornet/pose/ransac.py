@@ -375,18 +375,33 @@ def cluster_poses(
     ``limit`` representatives."""
     order = np.argsort(-priority, kind="stable")
     flat = R.reshape(len(R), 9)
-    # The representatives' rotations and translations, kept contiguous: one small product per pose.
+    # The representatives' rotations and translations, kept contiguous.
     rep_R, rep_t = np.empty((len(order), 9)), np.empty((len(order), 3))
     chosen = np.zeros(len(order), int)
     count = 0
     trace_limit = 2 * np.cos(angle) + 1  # trace(Ra^T Rb) = sum(Ra * Rb) = 1 + 2 cos(angle)
-    for k in order:
+
+    def near(poses: np.ndarray, rotations: np.ndarray, translations: np.ndarray) -> np.ndarray:
+        turn = flat[poses] @ rotations.T > trace_limit  # (P, Q)
+        return turn & (np.sum((t[poses][:, None] - translations[None]) ** 2, axis=2) < distance**2)
+
+    # Poses in blocks, each block compared at once with the representatives chosen before it
+    # and with itself; the greedy pass within a block then only reads that table.
+    for start in range(0, len(order), _CLUSTER_BLOCK):
+        block = order[start : start + _CLUSTER_BLOCK]
         if count:
-            near_turn = rep_R[:count] @ flat[k] > trace_limit
-            if np.any(near_turn & (np.sum((rep_t[:count] - t[k]) ** 2, axis=1) < distance**2)):
+            block = block[~near(block, rep_R[:count], rep_t[:count]).any(axis=1)]
+        among = near(block, flat[block], t[block])  # (B, B)
+        taken = np.zeros(len(block), bool)
+        for i, k in enumerate(block):
+            if (among[i] & taken).any():
                 continue
-        chosen[count], rep_R[count], rep_t[count] = k, flat[k], t[k]
-        count += 1
-        if limit is not None and count >= limit:
-            break
+            taken[i] = True
+            chosen[count], rep_R[count], rep_t[count] = k, flat[k], t[k]
+            count += 1
+            if limit is not None and count >= limit:
+                return chosen[:count]
     return chosen[:count]
+
+
+_CLUSTER_BLOCK = 64

@@ -72,6 +72,19 @@ def strongest_gradient_at(channels: np.ndarray, ys: np.ndarray, xs: np.ndarray) 
     return gx[rows, strongest], gy[rows, strongest]
 
 
+def occupied_box(mask: np.ndarray, margin: int = 2) -> tuple[slice, slice] | None:
+    """The rows and columns of ``mask`` (h, w) that hold its True pixels, ``margin`` more on
+    each side (within the array); None if it holds none. A 3 × 3 Sobel of an array that is
+    zero outside ``mask`` is zero beyond one pixel of it, so it can be taken on this box
+    alone, to the same values."""
+    rows, cols = np.flatnonzero(mask.any(axis=1)), np.flatnonzero(mask.any(axis=0))
+    if not len(rows):
+        return None
+    height, width = mask.shape
+    return (slice(max(rows[0] - margin, 0), min(rows[-1] + margin + 1, height)),
+            slice(max(cols[0] - margin, 0), min(cols[-1] + margin + 1, width)))  # fmt: skip
+
+
 def score_windows(model: CadModel, poses: list[Pose], camera: Camera, crop: tuple[int, int]) -> ScoreWindows:
     """A crop camera per pose, centred on the projection of the model's bounding box."""
     width, height = crop
@@ -103,6 +116,11 @@ def gradient_score(
     image_gx: np.ndarray, image_gy: np.ndarray, depth: np.ndarray, normals: np.ndarray, orientation: bool = True
 ) -> float:
     """The score of one rendering against one image window (all (h, w) arrays)."""
+    box = occupied_box(depth > 0)
+    if box is None:
+        return 0.0
+    # The rendering is empty (zero) beyond the object: its gradients, on the object's box alone.
+    image_gx, image_gy, depth, normals = image_gx[box], image_gy[box], depth[box], normals[box]
     silhouette = (depth > 0).astype(np.float32)
     if silhouette.sum() < 4:
         return 0.0
