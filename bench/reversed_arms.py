@@ -8,7 +8,8 @@ For every labelled positive of the first ``--images`` images of ``--data`` (a da
 by σ 3 px (as ``cornet train-refiner`` validates); the reading counts as *reversed* when a
 relabelling of ``cornet.corners.REVERSED`` (p + s·a and p − s·a of some axes swapped) fits it a
 fifth better than every cyclic and mirrored order (``cornet.detector.metrics.arms_reversed``,
-the rule of the detector's breakdown in ``cornet train --eval-only``). Prints the share by
+the rule of the detector's breakdown in ``cornet train --eval-only``). Prints the refiner's
+validation figures on the same images (7-point, apex, arm angle) and the share of reversed by
 the number of the corner's convex edges (``Corners.edge_convex``, from the dataset's own
 models) and by object; ``--figure`` draws
 reversed readings of corners with at most one convex edge (label: thick, green for p + s·a,
@@ -28,6 +29,7 @@ from cornet.corners import LABEL_ORDERS, extract_corners
 from cornet.data.corner_dataset import read_corner_samples
 from cornet.detector.checkpoint import load_refiner
 from cornet.detector.metrics import arms_reversed
+from cornet.detector.refiner_train import evaluate_refiner
 from cornet.errors import CornetError
 from cornet.io import read_image, write_image
 from cornet.mesh import MeshWarning, load_mesh
@@ -84,6 +86,10 @@ def main() -> None:
             if args.figure and reversed_ and convex_edges <= 1 and len(tiles) < 4:
                 tiles.append(_drawn(image, true, reading))
     table = np.array(rows)
+    figures = evaluate_refiner(refiner, samples, args.images, apex_jitter_px=3.0)  # the same draw of the start
+    print(f"the refiner alone: 7-point {figures['point_error_median']:.2f} / {figures['point_error_p90']:.2f} px "
+          f"(median / p90), apex {figures['apex_error_median']:.2f} px, arm angle {figures['arm_angle_median']:.1f}° / "
+          f"{figures['arm_angle_p90']:.1f}°")  # fmt: skip
     print(f"{len(table)} labelled positives of {args.data}, {table[:, 2].mean():.0%} read with arms reversed")
     print("| convex edges | positives | arms reversed |\n|---|---|---|")
     for edges in range(4):

@@ -25,7 +25,7 @@ from cornet.detector.model import (
     grow_boxes,
     rotation_from_6d,
 )
-from cornet.detector.train import _initialise_from, evaluate
+from cornet.detector.train import _initialise_from, append_csv, evaluate
 
 TINY = DetectorConfig(fpn_channels=32, head_hidden=128, point_hidden=64, anchor_sizes=(24, 48, 96, 192))
 
@@ -86,6 +86,18 @@ def test_the_point_loss_forgives_mirrored_orders_only_when_told_to():
     assert float(control_point_loss(mirrored, truth, LABEL_ORDERS["any"])) == pytest.approx(0.0)
     assert float(control_point_loss(mirrored, truth, LABEL_ORDERS["cyclic"])) > 0.05
     assert float(control_point_loss(truth[:, list(PERMUTATIONS[1])], truth)) == pytest.approx(0.0)
+
+
+def test_point_weights_scale_each_points_share_of_the_loss():
+    truth = torch.zeros(3, 7, 2)
+    apex_off, arm_off = truth.clone(), truth.clone()
+    apex_off[:, 0] += 1.0
+    arm_off[:, 3] += 1.0
+    weights = torch.tensor([6.0, 1, 1, 1, 1, 1, 1])
+    plain = float(control_point_loss(apex_off, truth))
+    assert float(control_point_loss(apex_off, truth, point_weights=weights)) == pytest.approx(6 * plain)
+    # the same error on an arm's point keeps its share, whichever relabelling fits it best
+    assert float(control_point_loss(arm_off, truth, point_weights=weights)) == pytest.approx(plain)
 
 
 def test_frame_head_outputs_an_image_of_some_corner_whatever_its_features():
@@ -392,3 +404,16 @@ def test_evaluation_measures_a_refiners_points_when_given_one(tiny_dataset):
     assert moved["ap50"] == plain["ap50"]  # the boxes stay the detector's
     # Apexes 30 px off match no labelled apex (within 8 px) but by chance.
     assert plain["detected"] > 0.2 and moved["detected"] < 0.3 * plain["detected"]
+
+
+def test_a_log_resumed_with_a_column_more_keeps_every_value_under_its_own_name(tmp_path):
+    log = tmp_path / "val_log.csv"
+    append_csv(log, {"step": 1, "point_error_median": 14.5})
+    append_csv(log, {"step": 2, "point_error_median": 14.1, "apex_error_median": 3.9})
+    append_csv(log, {"step": 3, "point_error_median": 13.9, "apex_error_median": 3.7})
+    assert log.read_text().splitlines() == [
+        "step,point_error_median,apex_error_median",
+        "1,14.5,",
+        "2,14.1,3.9",
+        "3,13.9,3.7",
+    ]

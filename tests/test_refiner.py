@@ -23,6 +23,7 @@ from cornet.detector.refiner import (
     mix_readings,
     patch_transforms,
     points_to_codes,
+    soft_argmax,
 )
 from cornet.errors import CornetError
 from cornet.io import write_image
@@ -78,13 +79,27 @@ def test_patches_beyond_the_image_mirror_it_and_keep_their_size():
     assert np.array_equal(patches[0, 16, 16], image[3, 2])
 
 
-def test_the_refiner_learns_a_few_patches_by_heart(tiny_dataset):
+def test_a_heatmap_peaked_at_a_cell_reads_as_that_cells_centre_in_the_image():
+    model = PointRefiner(RefinerConfig(patch=96, head="heatmap"), pretrained=False)
+    logits = torch.full((1, 7, 24, 24), -50.0)
+    for k, (row, column) in enumerate([(0, 0), (23, 23), (10, 5), (12, 12), (3, 20), (20, 3), (11, 12)]):
+        logits[0, k, row, column] = 50.0
+    codes = soft_argmax(logits, model.cell_codes).numpy().astype(np.float64)
+    centre = np.array([[300.0, 200.0]])
+    points = codes_to_points(codes, patch_transforms(centre, np.zeros(1), 96), 96)[0]
+    # Cell (row, column) at stride 4 covers patch pixels 4·column … 4·column + 3: centre 4·column + 1.5.
+    cells = np.array([[0, 0], [23, 23], [5, 10], [12, 12], [20, 3], [3, 20], [12, 11]])
+    np.testing.assert_allclose(points, centre + 4 * cells + 1.5 - 48, atol=1e-4)
+
+
+@pytest.mark.parametrize("head", ["fc", "heatmap"])
+def test_the_refiner_learns_a_few_patches_by_heart(tiny_dataset, head):
     from cornet.data.corner_dataset import read_corner_samples
 
     torch.manual_seed(0)
     samples, _ = read_corner_samples(tiny_dataset)
     patches, codes = collate_patches([PatchTrainingSet(samples, size=64, per_image=4, seed=1)[i] for i in range(2)])
-    model = PointRefiner(RefinerConfig(patch=64))
+    model = PointRefiner(RefinerConfig(patch=64, head=head))
     optimizer = torch.optim.AdamW([p for p in model.parameters() if p.requires_grad], lr=1e-3)
     losses = []
     for _ in range(40):
@@ -108,6 +123,7 @@ def test_the_refiners_validation_reads_its_patches_alone_not_the_labels(tiny_dat
     arms = np.concatenate([np.linalg.norm(s.points - s.points[:, :1], axis=2).mean(axis=1) for s in samples])
     assert figures["positives"] == len(arms)
     assert figures["point_error_median"] == pytest.approx(np.median(arms), rel=1e-3)
+    assert figures["apex_error_median"] == pytest.approx(0.0, abs=1e-3)  # read where it started
 
 
 _TRAIN_SCRIPT = """
@@ -139,14 +155,15 @@ def test_refiner_training_killed_with_sigkill_and_resumed_ends_with_the_same_wei
     assert steps == list(range(1, 9))
 
 
-def test_a_refiner_checkpoint_round_trips_and_a_detector_checkpoint_is_refused(tmp_path):
+@pytest.mark.parametrize("head", ["fc", "heatmap"])
+def test_a_refiner_checkpoint_round_trips_and_a_detector_checkpoint_is_refused(tmp_path, head):
     from cornet.detector.infer import DEFAULT_CHECKPOINT, Detector
 
-    model = PointRefiner(RefinerConfig(patch=64), pretrained=False).eval()
+    model = PointRefiner(RefinerConfig(patch=64, head=head), pretrained=False).eval()
     path = save_refiner(tmp_path / "refiner.pt", model, spacing=20.0)
     loaded, payload = load_refiner(path)
     patches = torch.rand(3, 3, 64, 64)
-    assert payload["config"]["patch"] == 64
+    assert payload["config"]["patch"] == 64 and loaded.config.head == head
     with torch.no_grad():
         assert torch.allclose(loaded(patches), model(patches))
     with pytest.raises(CheckpointError, match="format 'cornet-detector/1'"):

@@ -501,6 +501,9 @@ def _add_train_refiner(sub) -> None:
     p.add_argument("--val", action="append", default=[], help="validation dataset (repeatable)")
     p.add_argument("--resume", action="store_true", help="continue the run in --out from its last.pt")
     p.add_argument("--device", default="cpu", help="cpu or cuda (default: %(default)s)")
+    p.add_argument("--head", choices=["fc", "heatmap"], default="fc",
+                   help="fc: fully connected layers on the flattened features; heatmap: one map per point at "
+                   "stride 4, soft-argmax (default: %(default)s)")  # fmt: skip
     for name, value, help_text in _REFINER_OPTIONS:
         p.add_argument(f"--{name.replace('_', '-')}", type=type(value), default=value,
                        help=f"{help_text} (default: %(default)s)")  # fmt: skip
@@ -515,6 +518,7 @@ _REFINER_OPTIONS = (
     ("patches_per_image", 12, "labelled corners taken from each image"),
     ("lr", 5e-4, "AdamW learning rate"),
     ("apex_jitter_px", 3.0, "σ of the apex noise the patches are centred with, px"),
+    ("apex_weight", 1.0, "the apex's weight in the loss, each other point's 1"),
     ("seed", 0, "data order and augmentation seed"),
     ("checkpoint_every", 250, "steps between checkpoints"),
     ("val_every", 1000, "steps between validations"),
@@ -527,8 +531,9 @@ _REFINER_OPTIONS = (
 def _run_train_refiner(args) -> int:
     from cornet.detector.refiner_train import RefinerTrainSettings, train_refiner
 
+    options = {name: getattr(args, name) for name, _, _ in _REFINER_OPTIONS}
     settings = RefinerTrainSettings(data=args.data, out=args.out, val=tuple(args.val), device=args.device,
-                                    **{name: getattr(args, name) for name, _, _ in _REFINER_OPTIONS})  # fmt: skip
+                                    head=args.head, **options)  # fmt: skip
     train_refiner(settings, resume=args.resume)
     print(f"{args.out}: checkpoints last.pt (resume) and refiner.pt (--refiner)")
     return 0

@@ -94,9 +94,12 @@ def decode_points(codes: torch.Tensor, boxes: torch.Tensor) -> torch.Tensor:
     return (codes + 0.5) * size + origin
 
 
-def control_point_loss(codes: torch.Tensor, wanted: torch.Tensor, orders=PERMUTATIONS) -> torch.Tensor:
-    """Smooth-L1 between predicted and wanted codes (P, 7, 2), summed over the 14 numbers,
-    the least over the relabellings ``orders`` of the target, averaged over RoIs.
+def control_point_loss(
+    codes: torch.Tensor, wanted: torch.Tensor, orders=PERMUTATIONS, point_weights: torch.Tensor | None = None
+) -> torch.Tensor:
+    """Smooth-L1 between predicted and wanted codes (P, 7, 2), summed over the 14 numbers
+    (each point's two weighted by ``point_weights`` (7,), if given), the least over the
+    relabellings ``orders`` of the target, averaged over RoIs.
 
     The canonical order of a label flips where two axes point equally near the image's up
     direction; a loss bound to it would pull predictions near such views towards the average
@@ -106,8 +109,10 @@ def control_point_loss(codes: torch.Tensor, wanted: torch.Tensor, orders=PERMUTA
     relabelled = wanted[:, table]  # (P, O, 7, 2)
     per_order = F.smooth_l1_loss(
         codes[:, None].expand_as(relabelled), relabelled, beta=CONTROL_POINT_BETA, reduction="none"
-    )
-    return per_order.sum(dim=(2, 3)).min(dim=1).values.mean()
+    ).sum(dim=3)  # (P, O, 7)
+    if point_weights is not None:
+        per_order = per_order * point_weights.to(per_order)
+    return per_order.sum(dim=2).min(dim=1).values.mean()
 
 
 def grow_boxes(boxes: torch.Tensor, factor: float) -> torch.Tensor:

@@ -45,6 +45,10 @@ class RefinerConfig:
     patch: int = 96  # pixels; a corner's arms at 0.5–1 m span 20–50 px about its apex
     hidden: int = 512
     label_orders: str = "cyclic"
+    head: str = "fc"  # "fc": two fully connected layers; "heatmap": one map per point (soft-argmax)
+
+
+REFINER_HEADS = ("fc", "heatmap")
 
 
 def patch_transforms(centres: np.ndarray, angles: np.ndarray, size: int) -> np.ndarray:
@@ -95,9 +99,16 @@ def codes_to_points(codes: np.ndarray, transforms: np.ndarray, size: int) -> np.
 
 
 class PointRefiner(nn.Module):
-    """Patches (N, 3, S, S) → codes (N, 7, 2): EfficientNet-Lite0's first stages (ImageNet
-    weights from the PyPI wheel, batch norms frozen) to strides 8 and 16, the stride-8 map
-    brought to 16 by a convolution, both flattened into two fully connected layers."""
+    """Patches (N, 3, S, S) → codes (N, 7, 2) from EfficientNet-Lite0's first stages (ImageNet
+    weights from the PyPI wheel, batch norms frozen), by one of two heads:
+
+    - ``fc``: the maps of strides 8 and 16 (the first brought to 16 by a convolution),
+      flattened into two fully connected layers;
+    - ``heatmap``: the maps of strides 4, 8 and 16 merged coarse to fine (upsampled and
+      added, as a feature pyramid does) into one map per control point at stride 4, each
+      point the expectation of its map's softmax (soft-argmax, sub-pixel): translation
+      equivariant, where flattened features must learn every position anew.
+    """
 
     def __init__(self, config: RefinerConfig = RefinerConfig(), pretrained: bool = True) -> None:
         super().__init__()
@@ -108,23 +119,46 @@ class PointRefiner(nn.Module):
 
         if config.patch % 16:
             raise ValueError(f"the patch size must be a multiple of 16, got {config.patch}")
-        body = timm.create_model("efficientnet_lite0", pretrained=False, features_only=True, out_indices=(2, 3))
+        if config.head not in REFINER_HEADS:
+            raise ValueError(f"the refiner's head must be one of {REFINER_HEADS}, got {config.head!r}")
+        levels = (2, 3) if config.head == "fc" else (1, 2, 3)
+        body = timm.create_model("efficientnet_lite0", pretrained=False, features_only=True, out_indices=levels)
         if pretrained:
             body.load_state_dict(efficientnet_lite0_imagenet_state(), strict=False)
         self.body = freeze_batch_norm_2d(body)
-        fine, coarse = self.body.feature_info.channels()
-        self.down = nn.Conv2d(fine, 64, 3, stride=2, padding=1)
-        cells = (config.patch // 16) ** 2
-        self.fc1 = nn.Linear((64 + coarse) * cells, config.hidden)
-        self.fc2 = nn.Linear(config.hidden, 2 * NUM_POINTS)
-        nn.init.normal_(self.fc2.weight, std=0.001)
-        nn.init.zeros_(self.fc2.bias)
+        channels = self.body.feature_info.channels()
+        if config.head == "fc":
+            self.down = nn.Conv2d(channels[0], 64, 3, stride=2, padding=1)
+            cells = (config.patch // 16) ** 2
+            self.fc1 = nn.Linear((64 + channels[1]) * cells, config.hidden)
+            self.fc2 = nn.Linear(config.hidden, 2 * NUM_POINTS)
+            nn.init.normal_(self.fc2.weight, std=0.001)
+            nn.init.zeros_(self.fc2.bias)
+        else:
+            width = 64
+            self.lateral = nn.ModuleList(nn.Conv2d(c, width, 1) for c in channels)
+            self.smooth = nn.ModuleList(nn.Conv2d(width, width, 3, padding=1) for _ in channels)
+            self.maps = nn.Conv2d(width, NUM_POINTS, 3, padding=1)
+            # Each map cell's centre in codes (patch pixels from the centre / half the size):
+            # cell j covers patch pixels 4j … 4j + 3.
+            half = config.patch / 2
+            centres = (torch.arange(config.patch // 4, dtype=torch.float32) * 4 + 1.5 - half) / half
+            self.register_buffer("cell_codes", centres, persistent=False)
         self.config = config
 
     def forward(self, patches: torch.Tensor) -> torch.Tensor:
-        fine, coarse = self.body(patches)
-        features = torch.cat([F.relu(self.down(fine)), coarse], dim=1)
-        return self.fc2(F.relu(self.fc1(features.flatten(1)))).view(-1, NUM_POINTS, 2)
+        if self.config.head == "fc":
+            fine, coarse = self.body(patches)
+            features = torch.cat([F.relu(self.down(fine)), coarse], dim=1)
+            return self.fc2(F.relu(self.fc1(features.flatten(1)))).view(-1, NUM_POINTS, 2)
+        levels = self.body(patches)
+        merged = None
+        for level in range(len(levels) - 1, -1, -1):  # coarse to fine
+            lateral = self.lateral[level](levels[level])
+            if merged is not None:
+                lateral = lateral + F.interpolate(merged, size=lateral.shape[-2:], mode="bilinear", align_corners=False)
+            merged = F.relu(self.smooth[level](lateral))
+        return soft_argmax(self.maps(merged), self.cell_codes)
 
     @torch.no_grad()
     def refine(
@@ -144,6 +178,16 @@ class PointRefiner(nn.Module):
             codes.append(self(patches_to_tensor(chunk).to(device)).float().cpu().numpy())
         refined = codes_to_points(np.concatenate(codes).astype(np.float64), transforms, size)
         return mix_readings(points, refined, detector_share, LABEL_ORDERS[self.config.label_orders])
+
+
+def soft_argmax(logits: torch.Tensor, cell_codes: torch.Tensor) -> torch.Tensor:
+    """Maps (N, P, h, w) → points (N, P, 2): the expectation of each map's softmax over its
+    cells, whose centres are ``cell_codes`` (≥ max(h, w),) along x and along y."""
+    n, points, h, w = logits.shape
+    weights = F.softmax(logits.flatten(2), dim=2).view(n, points, h, w)
+    x = (weights.sum(dim=2) * cell_codes[:w]).sum(dim=2)
+    y = (weights.sum(dim=3) * cell_codes[:h]).sum(dim=2)
+    return torch.stack([x, y], dim=2)
 
 
 def mix_readings(detected: np.ndarray, refined: np.ndarray, detector_share: float, orders) -> np.ndarray:

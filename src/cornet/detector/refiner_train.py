@@ -7,7 +7,7 @@ A run folder holds::
     RUN/last.pt               full state (weights, optimizer, step, RNG): --resume
     RUN/refiner.pt            half-precision weights only, the file to ship
     RUN/train_log.csv         step, time, learning rate, loss
-    RUN/val_log.csv           step and validation figures (7-point error, arm angle)
+    RUN/val_log.csv           step and validation figures (7-point error, arm angle, apex)
 
 Step ``k`` takes the patches of ``images_per_step`` images, in an order that is a function
 of (seed, epoch); each image's patches, their jitter, turn and augmentation a function of
@@ -29,8 +29,8 @@ from cornet.corners import LABEL_ORDERS
 from cornet.data.corner_dataset import CornerSample, PatchTrainingSet, collate_patches, read_corner_samples
 from cornet.detector.checkpoint import REFINER_FORMAT, CheckpointError, read_checkpoint, save_refiner
 from cornet.detector.metrics import arm_errors, order_errors
-from cornet.detector.model import control_point_loss
-from cornet.detector.refiner import PointRefiner, RefinerConfig
+from cornet.detector.model import NUM_POINTS, control_point_loss
+from cornet.detector.refiner import REFINER_HEADS, PointRefiner, RefinerConfig
 from cornet.detector.train import StopFlag, append_csv, epoch_order, learning_rate_factor, truncate_log
 from cornet.errors import CornetError
 from cornet.io import read_image, write_json
@@ -57,6 +57,8 @@ class RefinerTrainSettings:
     threads: int = 2
     patch: int = 96
     label_orders: str = "cyclic"
+    head: str = "fc"
+    apex_weight: float = 1.0  # the apex's share of the loss against each other point's
 
 
 @torch.no_grad()
@@ -65,13 +67,14 @@ def evaluate_refiner(
 ) -> dict[str, float]:
     """The refiner on every labelled positive of the first ``max_images`` images, from its apex
     moved by Gaussian noise of ``apex_jitter_px`` (a fixed draw): 7-point error and arm angle
-    (median, p90) under the best of the relabellings its loss forgave. The refiner's reading
-    alone: the start's other points are the labels' own, which a mix would pass on."""
+    (median, p90) under the best of the relabellings its loss forgave, and the apex's error
+    (median). The refiner's reading alone: the start's other points are the labels' own,
+    which a mix would pass on."""
     was_training = model.training
     model.eval()
     orders = LABEL_ORDERS[model.config.label_orders]
     rng = np.random.default_rng(seed)
-    point_errors, angles = [], []
+    point_errors, apex_errors, angles = [], [], []
     for sample in samples[:max_images]:
         if len(sample.points) == 0:
             continue
@@ -82,6 +85,7 @@ def evaluate_refiner(
         for predicted, true in zip(found, truth, strict=True):
             errors = order_errors(predicted, true, orders)
             point_errors.append(errors.min())
+            apex_errors.append(float(np.linalg.norm(predicted[0] - true[0])))
             angles.extend(arm_errors(predicted[orders[int(errors.argmin())]], true)[0])
     model.train(was_training)
     if not point_errors:
@@ -92,6 +96,7 @@ def evaluate_refiner(
         "point_error_p90": float(np.percentile(point_errors, 90)),
         "arm_angle_median": float(np.median(angles)),
         "arm_angle_p90": float(np.percentile(angles, 90)),
+        "apex_error_median": float(np.median(apex_errors)),
     }
 
 
@@ -113,9 +118,13 @@ def train_refiner(settings: RefinerTrainSettings, resume: bool = False, progress
         raise CornetError(f"{run}: nothing to resume (no last.pt)")
     if settings.label_orders not in LABEL_ORDERS:
         raise CornetError(f"label_orders must be one of {tuple(LABEL_ORDERS)}, got {settings.label_orders!r}")
+    if settings.head not in REFINER_HEADS:
+        raise CornetError(f"head must be one of {REFINER_HEADS}, got {settings.head!r}")
+    if not settings.apex_weight > 0:
+        raise CornetError(f"apex_weight must be positive, got {settings.apex_weight}")
 
     step, state = 0, None
-    config = RefinerConfig(patch=settings.patch, label_orders=settings.label_orders)
+    config = RefinerConfig(patch=settings.patch, label_orders=settings.label_orders, head=settings.head)
     if resume:
         state = read_checkpoint(last, expected=REFINER_FORMAT)
         config = RefinerConfig(**state["config"])
@@ -135,6 +144,7 @@ def train_refiner(settings: RefinerTrainSettings, resume: bool = False, progress
         truncate_log(run / "train_log.csv", step)
         truncate_log(run / "val_log.csv", step)
     orders = LABEL_ORDERS[config.label_orders]
+    point_weights = torch.tensor([settings.apex_weight] + [1.0] * (NUM_POINTS - 1))
 
     dataset = PatchTrainingSet(samples, config.patch, settings.patches_per_image, settings.apex_jitter_px,
                                settings.seed)  # fmt: skip
@@ -182,7 +192,8 @@ def train_refiner(settings: RefinerTrainSettings, resume: bool = False, progress
                     group["lr"] = settings.lr * factor
                 loss_value = 0.0  # images without labelled corners: the step counts, nothing learns
                 if len(codes):
-                    loss = control_point_loss(model(patches.to(settings.device)), codes.to(settings.device), orders)
+                    predicted = model(patches.to(settings.device))
+                    loss = control_point_loss(predicted, codes.to(settings.device), orders, point_weights)
                     if not torch.isfinite(loss):
                         raise CornetError(f"step {step}: the loss is not finite ({float(loss)})")
                     optimizer.zero_grad(set_to_none=True)

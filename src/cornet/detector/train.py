@@ -135,9 +135,24 @@ def evaluate(
 
 
 def append_csv(path: Path, row: dict) -> None:
-    new = not path.exists()
+    """Append ``row`` to the log at ``path``; a log begun with other columns (a run resumed by a
+    version that logs more) is first rewritten with the union of both, blanks where unknown."""
+    fields = list(row)
+    if path.exists():
+        with path.open(newline="") as stream:
+            reader = csv.DictReader(stream)
+            header, rows = reader.fieldnames or [], list(reader)
+        if header and header != fields:
+            fields = header + [name for name in fields if name not in header]
+            temporary = path.with_suffix(".csv.tmp")
+            with temporary.open("w", newline="") as stream:
+                writer = csv.DictWriter(stream, fieldnames=fields)
+                writer.writeheader()
+                writer.writerows(rows)
+            temporary.replace(path)
+    new = not path.exists() or path.stat().st_size == 0
     with path.open("a", newline="") as stream:
-        writer = csv.DictWriter(stream, fieldnames=list(row))
+        writer = csv.DictWriter(stream, fieldnames=fields, restval="")
         if new:
             writer.writeheader()
         writer.writerow(row)
