@@ -182,7 +182,7 @@ class PointRefiner(nn.Module):
 
 def soft_argmax(logits: torch.Tensor, cell_codes: torch.Tensor) -> torch.Tensor:
     """Maps (N, P, h, w) → points (N, P, 2): the expectation of each map's softmax over its
-    cells, whose centres are ``cell_codes`` (≥ max(h, w),) along x and along y."""
+    cells, whose centres along x and along y are the first w and h of ``cell_codes`` (K,)."""
     n, points, h, w = logits.shape
     weights = F.softmax(logits.flatten(2), dim=2).view(n, points, h, w)
     x = (weights.sum(dim=2) * cell_codes[:w]).sum(dim=2)

@@ -144,12 +144,7 @@ def append_csv(path: Path, row: dict) -> None:
             header, rows = reader.fieldnames or [], list(reader)
         if header and header != fields:
             fields = header + [name for name in fields if name not in header]
-            temporary = path.with_suffix(".csv.tmp")
-            with temporary.open("w", newline="") as stream:
-                writer = csv.DictWriter(stream, fieldnames=fields)
-                writer.writeheader()
-                writer.writerows(rows)
-            temporary.replace(path)
+            _rewrite_csv(path, fields, rows)
     new = not path.exists() or path.stat().st_size == 0
     with path.open("a", newline="") as stream:
         writer = csv.DictWriter(stream, fieldnames=fields, restval="")
@@ -167,11 +162,15 @@ def truncate_log(path: Path, step: int) -> None:
     kept = [row for row in rows if int(row["step"]) <= step]
     if len(kept) == len(rows) or not rows:
         return
-    temporary = path.with_suffix(".csv.tmp")
+    _rewrite_csv(path, list(rows[0]), kept)
+
+
+def _rewrite_csv(path: Path, fields: list[str], rows: list[dict]) -> None:
+    temporary = path.with_suffix(".csv.tmp")  # a log is never left half-written
     with temporary.open("w", newline="") as stream:
-        writer = csv.DictWriter(stream, fieldnames=list(rows[0]))
+        writer = csv.DictWriter(stream, fieldnames=fields, restval="")
         writer.writeheader()
-        writer.writerows(kept)
+        writer.writerows(rows)
     temporary.replace(path)
 
 
