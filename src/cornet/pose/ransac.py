@@ -20,6 +20,7 @@ from cornet.corners import PERMUTATIONS
 from cornet.geometry import Camera, project_posed, twist_jacobian
 
 _CHUNK = 1024  # hypotheses matched at once: bounds memory to about CHUNK × C × D numbers
+_CLUSTER_BLOCK = 64  # poses clustered at once: a (B, B) table, and few wasted when the limit is met
 
 
 @dataclass(frozen=True)
@@ -402,6 +403,3 @@ def cluster_poses(
             if limit is not None and count >= limit:
                 return chosen[:count]
     return chosen[:count]
-
-
-_CLUSTER_BLOCK = 64
