@@ -22,6 +22,7 @@ from cornet.render import RenderObject, get_renderer
 
 K = np.array([[1075.65, 0.0, 360.0], [0.0, 1073.9, 270.0], [0.0, 0.0, 1.0]])
 CAMERA = Camera(K, 720, 540)
+STAGES = ("pnp", "inliers", "refinement", "scoring", "image_refinement", "depth_restart")  # StageTimes' fields
 
 
 def _case(model, corners: Corners, rng, true_count: int, outliers: int):
@@ -42,7 +43,7 @@ def run(label: str, model, corners: Corners, repeats: int = 5) -> None:
     for _ in range(repeats):
         image, detections = _case(model, corners, rng, 20, 20)
         estimate_poses(model, corners, detections, image, CAMERA, PoseSettings(), total)
-    parts = {k: getattr(total, k) / repeats for k in ("pnp", "inliers", "refinement", "scoring", "image_refinement")}
+    parts = {k: getattr(total, k) / repeats for k in STAGES}
     print(
         f"{label}: {sum(parts.values()):.3f} s per object per image = "
         + " + ".join(f"{k} {v:.3f}" for k, v in parts.items())

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from cornet.corners import ALL_ORDERS, MIRRORED, PERMUTATIONS
-from cornet.detector.metrics import PointBreakdown, arm_errors, format_breakdown
+from cornet.detector.metrics import PointBreakdown, arm_errors, arm_scale, format_breakdown
 
 
 def _corner(apex=(100.0, 100.0), size=20.0) -> np.ndarray:
@@ -29,6 +29,17 @@ def test_arm_angles_and_length_factors_of_a_turned_and_grown_corner():
     assert lengths == pytest.approx(np.full(6, 2.0))
     _, shrunk = arm_errors(_rotated(truth, 0.0, scale=0.5), truth)
     assert shrunk == pytest.approx(np.full(6, 2.0))  # a factor, whichever way
+
+
+def test_the_arms_scale_tells_short_arms_from_long_ones():
+    truth = _corner()
+    assert arm_scale(_rotated(truth, 40.0, scale=0.8), truth) == pytest.approx(0.8)
+    assert arm_scale(_rotated(truth, 0.0, scale=1.25), truth) == pytest.approx(1.25)
+    breakdown = PointBreakdown()
+    short = _rotated(truth, 0.0, scale=0.8)
+    breakdown.add(np.array([0.9, 0.9]), np.stack([short, truth + 50.0]), np.stack([truth, truth + 50.0]), np.ones(2))
+    assert breakdown.rows()[0].scale_median == pytest.approx(0.9)  # the median of 0.8 and 1.0
+    assert "| arms' scale median |" in format_breakdown("val", breakdown.rows())
 
 
 def test_breakdown_takes_the_best_ordering_and_matches_by_apex_within_8_px():

@@ -391,3 +391,22 @@ def test_bad_inputs(tless_models):
         estimate_poses(model, corners, nan, image, CAMERA)
     with pytest.raises(GeometryError, match="camera is 720x540"):
         estimate_poses(model, corners, np.zeros((1, 7, 2)), np.zeros((480, 640, 3), np.uint8), CAMERA)
+
+
+def test_a_single_corner_with_short_arms_is_brought_back_to_its_depth_by_the_restarts(tless_models):
+    # A detector whose arms come out short (0.85 of the labels', as the shipped one's on its
+    # training objects): one corner's PnP puts the object too far, and the edges leave it there.
+    model = tless_models[8]
+    corners = extract_corners(model)
+    rng = np.random.default_rng(2)
+    pose = _random_pose(rng)
+    image = _scene(model, pose, rng).rgb
+    detected = _visible_detections(model, corners, pose, rng, 1.0, 1, arm_noise=2.0)
+    detected[:, 1:] = detected[:, :1] + 0.85 * (detected[:, 1:] - detected[:, :1])
+
+    def error(restarts: tuple[float, ...]) -> float:
+        settings = PoseSettings(spacing=SPACING, depth_restarts=restarts)
+        return _add(model, estimate_poses(model, corners, detected, image, CAMERA, settings)[0].pose, pose)
+
+    assert error(()) > 0.05 * model.diameter  # the scene is one where the restarts matter
+    assert error(PoseSettings().depth_restarts) < 0.01 * model.diameter

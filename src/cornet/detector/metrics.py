@@ -12,9 +12,11 @@ boxes: a positive is *detected* when a detection scored ≥ 0.5 has its apex wit
 detection per positive, nearest first). For each detected positive, under its best ordering:
 the apex error; for each of the six arms (apex → control point) the angle between the
 predicted and the true arm in the image and the length factor (predicted / true length, or its
-inverse, whichever is ≥ 1); and whether a mirrored order (two axes swapped, which no rotation
-of the corner gives and the pose search never tries) would fit better, and whether the arms
-were read on the wrong sides of the apex: a relabelling of ``cornet.corners.REVERSED``
+inverse, whichever is ≥ 1); the arms' scale (their mean predicted length over their mean true
+length, < 1 where the arms come out short: a corner's PnP then puts the object too far); and
+whether a mirrored order (two axes swapped, which no rotation of the corner gives and the
+pose search never tries) would fit better, and whether the arms were read on the wrong sides
+of the apex: a relabelling of ``cornet.corners.REVERSED``
 (p + s·a and p − s·a of some axes swapped) fits at least a fifth better than every forgiven
 and every mirrored order (random errors as large as a detector's give that one time in a thousand). Grouped by the
 corner's visible fraction, since partly hidden corners are where a detector is expected to do
@@ -55,6 +57,12 @@ def arm_errors(predicted: np.ndarray, truth: np.ndarray) -> tuple[np.ndarray, np
     return angles, np.exp(np.abs(np.log(np.maximum(ratio, 1e-6))))
 
 
+def arm_scale(predicted: np.ndarray, truth: np.ndarray) -> float:
+    """The mean length of the six arms (apex → point k) of ``predicted`` (7, 2) over that of ``truth`` (7, 2)."""
+    predicted_length = np.linalg.norm(predicted[1:] - predicted[:1], axis=1).mean()
+    return float(predicted_length / max(np.linalg.norm(truth[1:] - truth[:1], axis=1).mean(), 1e-6))
+
+
 VISIBLE_GROUPS = ((0.0, 0.8, "visible 50–80%"), (0.8, 0.99, "visible 80–99%"), (0.99, 1.01, "unoccluded"))
 ARM_GROUPS = ((0.0, 20.0, "arms < 20 px (far)"), (20.0, 28.0, "arms 20–28 px"), (28.0, np.inf, "arms > 28 px (near)"))
 
@@ -73,6 +81,7 @@ class BreakdownRow:
     angle_p90: float
     length_median: float  # factor ≥ 1, over arms
     length_p90: float
+    scale_median: float  # mean predicted arm length / mean true one, per detected positive
     mirrored: float  # share of detected positives that a mirrored order fits better
     reversed: float  # share of detected positives whose arms a REVERSED relabelling fits a fifth better
 
@@ -113,6 +122,7 @@ class PointBreakdown:
     apex_errors: list[float] = field(default_factory=list)
     angles: list[np.ndarray] = field(default_factory=list)  # (6,) per detected positive
     lengths: list[np.ndarray] = field(default_factory=list)
+    scales: list[float] = field(default_factory=list)
     mirrored: list[bool] = field(default_factory=list)
     reversed: list[bool] = field(default_factory=list)
     detected_visible: list[float] = field(default_factory=list)
@@ -137,6 +147,7 @@ class PointBreakdown:
                 self.apex_errors.append(float(np.linalg.norm(predicted[0] - gt_points[g, 0])))
                 self.angles.append(angles)
                 self.lengths.append(lengths)
+                self.scales.append(arm_scale(predicted, gt_points[g]))
                 self.mirrored.append(bool(order_errors(chosen[d], gt_points[g], MIRRORED).min() < errors.min()))
                 self.reversed.append(arms_reversed(chosen[d], gt_points[g], self.orders))
                 self.detected_visible.append(float(gt_visible[g]))
@@ -160,6 +171,7 @@ class PointBreakdown:
             angle_p90=_quantile(angles, 90),
             length_median=_quantile(lengths, 50),
             length_p90=_quantile(lengths, 90),
+            scale_median=_quantile(np.asarray(self.scales)[detected_among], 50),
             mirrored=_share(self.mirrored, detected_among),
             reversed=_share(self.reversed, detected_among),
         )
@@ -188,14 +200,16 @@ def format_breakdown(name: str, rows: list[BreakdownRow]) -> str:
     """A Markdown table of :meth:`PointBreakdown.rows`."""
     lines = [
         f"| {name} | positives | detected | 7-point px median / p90 | apex px median "
-        "| arm angle ° median / p90 | arm length × median / p90 | mirrored fits better | arms reversed |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "| arm angle ° median / p90 | arm length × median / p90 | arms' scale median | mirrored fits better "
+        "| arms reversed |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         lines.append(
             f"| {r.group} | {r.positives} | {r.detected:.1%} | {r.point_median:.1f} / {r.point_p90:.1f} "
             f"| {r.apex_median:.1f} | {r.angle_median:.1f} / {r.angle_p90:.1f} "
-            f"| {r.length_median:.2f} / {r.length_p90:.2f} | {r.mirrored:.0%} | {r.reversed:.0%} |"
+            f"| {r.length_median:.2f} / {r.length_p90:.2f} | {r.scale_median:.2f} "
+            f"| {r.mirrored:.0%} | {r.reversed:.0%} |"
         )
     return "\n".join(lines)
 

@@ -21,7 +21,10 @@
 7. they are ranked by score × sqrt(inliers / most inliers), and non-maximum suppression
    between poses whose renderings overlap (IoU > ``nms_iou``) keeps several instances of
    the object, each once: of an instance's poses ranked within ``tie_margin`` of its best,
-   the one whose projected apexes explain the detected ones best.
+   the one whose projected apexes explain the detected ones best;
+8. the ``depth_restart_top`` best of these are refined against the image again from nearer
+   along their rays (``depth_restarts``, ``cornet.pose.depth_restart``), each kept where a
+   restart scores better and its corners do not object.
 """
 
 from __future__ import annotations
@@ -37,6 +40,7 @@ from cornet.errors import CornetError
 from cornet.eval.metrics import mask_iou
 from cornet.geometry import Camera, Pose, rotation_angle
 from cornet.mesh import CadModel
+from cornet.pose.depth_restart import restart_in_depth
 from cornet.pose.image_refine import CornerEvidence, ImageRefineSettings, apex_cost, refine_where_better
 from cornet.pose.ransac import (
     Hypotheses,
@@ -99,6 +103,12 @@ class PoseSettings:
     # diameter, ranked anywhere from 1st to 29th of 32; refining the best 3 / 6 / 12 / all 32
     # left 96 / 100 / 112 / 118 instances within 10%, at 1.25 / 1.38 / 1.71 / 3.0 s a search.
     image_refine_top: int = 12
+    # The best results (after the suppression) are refined against the image again from their
+    # depth times each of these factors, and the best-scoring restart kept where the corners
+    # allow it (cornet.pose.depth_restart): the shipped detector's arms come out short, so its
+    # poses lie too far, and the edges hardly pull them nearer.
+    depth_restarts: tuple[float, ...] = (0.8, 0.87, 0.94)
+    depth_restart_top: int = 1
     image_refine: ImageRefineSettings = field(default_factory=ImageRefineSettings)
     # The relabellings of a detection tried ("cyclic": I, Σ1, Σ2; "any": the mirrored ones
     # too, for a detector that was trained to label corners in either handedness).
@@ -152,11 +162,12 @@ class StageTimes:
     refinement: float = 0.0
     scoring: float = 0.0
     image_refinement: float = 0.0
+    depth_restart: float = 0.0
     counts: dict = field(default_factory=dict)
 
     @property
     def total(self) -> float:
-        return self.pnp + self.inliers + self.refinement + self.scoring + self.image_refinement
+        return self.pnp + self.inliers + self.refinement + self.scoring + self.image_refinement + self.depth_restart
 
 
 def _check_detections(points: np.ndarray) -> np.ndarray:
@@ -395,19 +406,18 @@ def estimate_poses(
     full_masks = masks_in_image(masks, windows, camera)
     top = _distinct_best(poses, ranking, settings.image_refine_top, settings.cluster_angle_deg,
                          settings.cluster_distance * diameter)  # fmt: skip
+
+    def evidence_of(k: int) -> CornerEvidence:
+        inliers = refined_inliers[candidates[k]]
+        members = np.flatnonzero(inliers)
+        relabelled = np.stack(settings.orders)[refined_matches.sigma[candidates[k], members]]  # (M, 7)
+        matched = model_points[refined_matches.corner[candidates[k], members]]
+        return CornerEvidence(corners, detected[:, 0], inliers, matched, detected[members[:, None], relabelled])
+
     if len(top):
-        evidence = []
-        control = corners.control_points(settings.spacing)
-        for k in top:
-            inliers = refined_inliers[candidates[k]]
-            members = np.flatnonzero(inliers)
-            relabelled = np.stack(settings.orders)[refined_matches.sigma[candidates[k], members]]  # (M, 7)
-            matched = control[refined_matches.corner[candidates[k], members]]
-            evidence.append(CornerEvidence(corners, detected[:, 0], inliers, matched,
-                                           detected[members[:, None], relabelled]))  # fmt: skip
         refined_poses, scores[top], replaced = refine_where_better(
             model, [poses[k] for k in top], scores[top], image, gradient, camera, settings.image_refine,
-            settings.score_crop, settings.orientation_score, evidence, scoring_model,
+            settings.score_crop, settings.orientation_score, [evidence_of(k) for k in top], scoring_model,
         )  # fmt: skip
         for k, pose in zip(top, refined_poses, strict=True):
             poses[k] = pose
@@ -431,6 +441,21 @@ def estimate_poses(
 
     chosen = _one_per_instance(ranking, full_masks, settings, fit)
     times.scoring += time.perf_counter() - start
+
+    start = time.perf_counter()
+    restarted = chosen[: settings.depth_restart_top]
+    if restarted and settings.depth_restarts:
+        moved_poses, scores[restarted], _ = restart_in_depth(
+            model, [poses[k] for k in restarted], scores[restarted], image, gradient, camera,
+            settings.depth_restarts, settings.image_refine, settings.score_crop, settings.orientation_score,
+            [evidence_of(k) for k in restarted], scoring_model, settings.tie_margin or 0.0,
+            settings.cluster_distance * diameter,
+        )  # fmt: skip
+        for k, pose in zip(restarted, moved_poses, strict=True):
+            poses[k] = pose
+        ranking = scores * discount
+        chosen = sorted(chosen, key=lambda k: -ranking[k])
+    times.depth_restart += time.perf_counter() - start
 
     results = []
     for k in chosen:
