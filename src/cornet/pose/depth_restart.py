@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from cornet.eval.metrics import add
 from cornet.geometry import Camera, Pose
 from cornet.mesh import CadModel
 from cornet.pose.image_refine import (
@@ -32,9 +33,9 @@ def along_ray(pose: Pose, factor: float) -> Pose:
 
 
 def displacement(model: CadModel, a: Pose, b: Pose) -> float:
-    """Mean distance (mm) between the corners of ``model``'s bounding box under poses ``a`` and ``b``."""
-    corners = model.bbox_corners()
-    return float(np.linalg.norm(a.apply(corners) - b.apply(corners), axis=1).mean())
+    """Mean distance (mm) between the corners of ``model``'s bounding box under poses ``a`` and
+    ``b``: their ADD on those eight points."""
+    return add(a.R, a.t, b.R, b.t, model.bbox_corners())
 
 
 def restart_in_depth(
