@@ -1,12 +1,17 @@
 """CorNet's T-LESS protocol (Table 1) on rendered test scenes, end to end.
 
-    python scripts/tless_protocol.py --out results/protocol [--images 20] [--checkpoint PT] [--refiner PT]
+    python scripts/tless_protocol.py --out results/protocol [--images 20] [--checkpoint PT] [--refiner PT] [--repeats 3]
 
 1. renders one test scene per T-LESS test scene of the paper (02 ... 15), with its target
    objects (7, 8, 20, 26, 29: never seen in training) among training objects and clutter,
    as a BOP dataset (OUT/dataset, split test_primesense);
 2. runs ``cornet eval`` on the paper's 12 scene:object targets (resumable: rerun to continue);
-3. writes the Table-1 report (OUT/table.md, table.csv, recall.png, overlays/).
+3. writes the Table-1 report (OUT/table.md, table.csv, recall.png, overlays/);
+4. with ``--repeats N``, runs the evaluation N − 1 times more with the detected control points
+   moved by 0.01 px (``cornet eval --jitter-px``, seeds 1 … N − 1; OUT/jitter_K/), and writes
+   OUT/spread.md: each run's averages and their mean and spread. The pose search's discrete
+   choices (which poses are refined, scored, kept) turn such a change into a different result
+   for some images; differences between two searches smaller than that spread are not evidence.
 
 These are rendered scenes, not T-LESS's photographs. On a real T-LESS download the same
 evaluation is:  cornet eval --dataset PATH/tless --split test_primesense --out results/tless
@@ -15,7 +20,10 @@ evaluation is:  cornet eval --dataset PATH/tless --split test_primesense --out r
 from __future__ import annotations
 
 import argparse
+import csv
 from pathlib import Path
+
+import numpy as np
 
 from cornet.assets import TLESS_MODELS
 from cornet.cli import main as cornet
@@ -30,7 +38,12 @@ def main() -> int:
     parser.add_argument("--workers", type=int, default=2, help="processes (default: %(default)s)")
     parser.add_argument("--checkpoint", help="detector checkpoint (default: the shipped one)")
     parser.add_argument("--refiner", help="point refiner checkpoint (cornet train-refiner; default: none)")
+    parser.add_argument(
+        "--repeats", type=int, default=1, help="evaluations, all but the first jittered (default: %(default)s)"
+    )
     args = parser.parse_args()
+    if args.repeats < 1:
+        parser.error(f"--repeats must be at least 1, got {args.repeats}")
     out = Path(args.out)
     dataset = out / "dataset"
     make_protocol_dataset(dataset, TLESS_MODELS, images=args.images, seed=args.seed, workers=args.workers)
@@ -38,13 +51,58 @@ def main() -> int:
     # every object). T-LESS's models_eval/ are evenly resampled meshes, which this dataset
     # lacks (its models are the CAD files, whose vertices crowd on fillets): points spread
     # evenly over the surface stand in for them.
-    command = ["eval", "--dataset", str(dataset), "--split", SPLIT, "--out", str(out), "--workers", str(args.workers),
+    command = ["eval", "--dataset", str(dataset), "--split", SPLIT, "--workers", str(args.workers),
                "--dataset-name", "tless", "--points", "sampled"]  # fmt: skip
     if args.checkpoint:
         command += ["--checkpoint", args.checkpoint]
     if args.refiner:
         command += ["--refiner", args.refiner]
-    return cornet(command)
+    runs = [out] + [out / f"jitter_{k}" for k in range(1, args.repeats)]
+    for k, run in enumerate(runs):
+        jitter = ["--jitter-px", str(JITTER_PX), "--jitter-seed", str(k)] if k else []
+        status = cornet([*command, "--out", str(run), *jitter])
+        if status:
+            return status
+    if len(runs) > 1:
+        spread = spread_table(runs)
+        (out / "spread.md").write_text(spread)
+        print(spread)
+    return 0
+
+
+JITTER_PX = 0.01
+FIGURES = ("per image: 10%", "20%", "30% of the detected", "detection", "per instance: 10% of all", "AR")
+
+
+def averages(table_csv: Path) -> list[float]:
+    """The Average row of a run's Table 1 (``FIGURES``) from its table.csv: the targets' mean
+    of each percentage, as table.md averages them, and AR over all instances."""
+    with table_csv.open() as stream:
+        rows = list(csv.DictReader(stream))
+    mean = [float(np.mean([float(r[key]) for r in rows]))
+            for key in ("image_ad_10", "image_ad_20", "image_ad_30", "image_detection", "ad_10_all")]  # fmt: skip
+    instances = np.array([int(r["instances"]) for r in rows])
+    return mean + [float(np.sum(instances * [float(r["ar"]) for r in rows]) / instances.sum())]
+
+
+def spread_table(runs: list[Path]) -> str:
+    """Markdown: each run's averages, then their mean and standard deviation."""
+    figures = np.array([averages(run / "table.csv") for run in runs])  # (runs, figures)
+    lines = ["| run | " + " | ".join(FIGURES) + " |", "|---" * (len(FIGURES) + 1) + "|"]
+    for run, values in zip(runs, figures, strict=True):
+        lines.append(f"| {run.name} | " + " | ".join(_cell(v, k) for k, v in enumerate(values)) + " |")
+    mean, spread = figures.mean(axis=0), figures.std(axis=0)
+    summary = [f"{_cell(mean[k], k)} (± {_cell(spread[k], k)})" for k in range(len(FIGURES))]
+    lines.append("| **mean (± sd)** | " + " | ".join(summary) + " |")
+    return (
+        "\n".join(lines)
+        + f"\n\nThe first run as detected, the others with every detected control point moved by "
+        f"Gaussian noise of {JITTER_PX} px (`cornet eval --jitter-px`).\n"
+    )
+
+
+def _cell(value: float, figure: int) -> str:
+    return f"{value:.3f}" if FIGURES[figure] == "AR" else f"{value:.1f}"
 
 
 if __name__ == "__main__":

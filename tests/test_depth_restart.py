@@ -63,7 +63,7 @@ def test_a_restart_does_not_pull_the_true_pose_away(tless_models):
         rng = np.random.default_rng(20 + obj_id)
         pose, image = _scene(model, rng)
         gradient = image_gradients(image)
-        refined, score, _ = refine_where_better(
+        refined, score, *_ = refine_where_better(
             model, [pose], score_poses(model, [pose], image, CAMERA, gradients=gradient)[0], image, gradient, CAMERA
         )
         kept, _, _ = restart_in_depth(

@@ -235,3 +235,43 @@ def test_points_are_the_evaluation_models_vertices_and_models_eval_is_preferred(
     dataset = BopDataset(copy, "test_primesense")
     assert dataset.eval_models_dir.name == "models_eval"
     assert len(evaluation_points(dataset, 26, "vertices", 0)) == 8  # the box's corners
+
+
+def _detections(count: int = 40):
+    from cornet.detector.infer import Detections
+
+    rng = np.random.default_rng(3)
+    return Detections(rng.uniform(0, 500, (count, 4)), np.linspace(1.0, 0.5, count), rng.uniform(0, 500, (count, 7, 2)))
+
+
+def test_detection_jitter_is_fixed_per_image_and_seed_and_moves_the_points_alone():
+    from cornet.eval.run import DetectionJitter
+
+    detections = _detections()
+    jitter = DetectionJitter(0.01, seed=1)
+    moved = jitter.apply(detections, scene_id=2, im_id=5)
+    assert np.array_equal(moved.points, jitter.apply(detections, 2, 5).points)  # a resumed run draws the same
+    assert not np.array_equal(moved.points, jitter.apply(detections, 2, 6).points)
+    assert not np.array_equal(moved.points, DetectionJitter(0.01, seed=2).apply(detections, 2, 5).points)
+    offsets = moved.points - detections.points
+    assert 0.008 < offsets.std() < 0.012 and np.abs(offsets).max() < 0.06
+    assert np.array_equal(moved.boxes, detections.boxes) and np.array_equal(moved.scores, detections.scores)
+
+
+def test_a_run_resumed_with_another_jitter_is_refused(tmp_path):
+    import json
+
+    from cornet.eval.run import DetectionJitter, read_progress
+
+    log = tmp_path / "estimates.jsonl"
+    entry = {"scene_id": 2, "im_id": 5, "estimates": [], "jitter": DetectionJitter(0.01, 1).to_json()}
+    log.write_text(json.dumps(entry) + "\n" + '{"scene_id": 2, "im_')  # and the line a stopped run was writing
+    assert list(read_progress(log, DetectionJitter(0.01, 1))) == [(2, 5)]
+    for other in (None, DetectionJitter(0.01, 2), DetectionJitter(0.02, 1)):
+        with pytest.raises(InputError, match=r"estimates\.jsonl: written with detection jitter"):
+            read_progress(log, other)
+    plain = tmp_path / "plain.jsonl"
+    plain.write_text(json.dumps({"scene_id": 3, "im_id": 0, "estimates": []}) + "\n")  # written before the option
+    assert list(read_progress(plain)) == [(3, 0)]
+    with pytest.raises(InputError, match="this run has"):
+        read_progress(plain, DetectionJitter(0.01, 1))

@@ -235,7 +235,7 @@ def test_refinement_never_turns_a_correct_pose_into_a_wrong_one(tless_models):
         gradient = image_gradients(image)
         starts = [pose, *(_perturbed(pose, rng, a, s, model.diameter) for a, s in ((2.0, 0.02), (4.0, 0.04)))]
         scores, _, _ = score_poses(model, starts, image, CAMERA, gradients=gradient)
-        kept, kept_scores, _ = refine_where_better(model, starts, scores, image, gradient, CAMERA)
+        kept, kept_scores, *_ = refine_where_better(model, starts, scores, image, gradient, CAMERA)
         assert np.all(kept_scores >= scores)
         for start, result in zip(starts, kept, strict=True):
             # Edges fix depth weakly: a kept pose may move a little, never out of the 10% band.

@@ -821,6 +821,14 @@ def _add_eval(sub) -> None:
     p.add_argument("--out", default="results", help="output folder (default: %(default)s)")
     p.add_argument("--checkpoint", help="detector checkpoint (default: the shipped one)")
     p.add_argument("--max-images", type=int, help="at most this many images per target, evenly spaced")
+    p.add_argument(
+        "--jitter-px",
+        type=float,
+        help="move every detected control point by Gaussian noise of this sigma (pixels, e.g. 0.01) before "
+        "the search: how much the figures move under a change too small to matter (a run of its own: "
+        "another --out)",
+    )
+    p.add_argument("--jitter-seed", type=int, default=1, help="seed of --jitter-px's noise (default: %(default)s)")
     _add_workers(p)
     p.add_argument("--overlays", type=int, default=3, help="overlay images per target (default: %(default)s)")
     p.add_argument("--min-visib", type=float, default=0.1, help="skip instances less visible (default: %(default)s)")
@@ -838,6 +846,7 @@ def _run_eval(args) -> int:
     from cornet.eval.report import write_report
     from cornet.eval.run import (
         PAPER_TARGETS,
+        DetectionJitter,
         estimates_of,
         evaluated_images,
         image_tasks,
@@ -862,9 +871,14 @@ def _run_eval(args) -> int:
     else:
         targets = parse_targets(args.targets) if args.targets else list(PAPER_TARGETS)
         tasks = image_tasks(dataset, targets, args.max_images)
+        jitter = None
+        if args.jitter_px is not None:
+            if not args.jitter_px > 0:
+                raise CornetError(f"--jitter-px must be a positive number of pixels. Got {args.jitter_px}")
+            jitter = DetectionJitter(args.jitter_px, args.jitter_seed)
         entries = run_evaluation(
             dataset, tasks, out, args.checkpoint, args.workers, args.device, runtime=args.runtime, ray=args.ray,
-            refiner=args.refiner,
+            refiner=args.refiner, jitter=jitter,
         )
         estimates = estimates_of(entries)
         csv_path = write_results(out / f"cornet_{dataset.root.name}-{args.split}.csv", estimates)

@@ -12,6 +12,7 @@ import os
 from collections import defaultdict
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -20,6 +21,9 @@ from cornet.eval.bop_results import Estimate
 from cornet.geometry import Pose, nearest_rotation
 from cornet.io import InputError
 from cornet.parallel import run_tasks
+
+if TYPE_CHECKING:
+    from cornet.detector.infer import Detections
 
 PAPER_TARGETS = (
     (2, 7),
@@ -53,6 +57,27 @@ def parse_targets(text: str) -> list[tuple[int, int]]:
 
 
 @dataclass(frozen=True)
+class DetectionJitter:
+    """Gaussian noise of ``sigma_px`` added to every detected control point before the search,
+    drawn from ``seed`` and the image's ids (the same noise for an image however the run is
+    split or resumed): how far the figures move under a change of the input too small to
+    matter tells which differences between two runs are evidence."""
+
+    sigma_px: float
+    seed: int
+
+    def apply(self, detections: Detections, scene_id: int, im_id: int) -> Detections:
+        from cornet.detector.infer import Detections  # torch: only where detections are made
+
+        rng = np.random.default_rng([self.seed, scene_id, im_id])
+        moved = detections.points + rng.normal(0.0, self.sigma_px, detections.points.shape)
+        return Detections(detections.boxes, detections.scores, moved)
+
+    def to_json(self) -> dict:
+        return {"sigma_px": self.sigma_px, "seed": self.seed}
+
+
+@dataclass(frozen=True)
 class ImageTask:
     scene_id: int
     im_id: int
@@ -83,14 +108,22 @@ def evaluated_images(tasks: list[ImageTask]) -> dict[int, list[int]]:
     return dict(images)
 
 
-def read_progress(path: Path) -> dict[tuple[int, int], dict]:
+def read_progress(path: Path, jitter: DetectionJitter | None = None) -> dict[tuple[int, int], dict]:
+    """The finished images of ``path`` (an estimates.jsonl); refuses a file written with another
+    ``jitter``, whose images a resumed run would mix with its own."""
     done = {}
+    wanted = jitter.to_json() if jitter else None
     if path.exists():
         for line in path.read_text().splitlines():
             try:
                 entry = json.loads(line)
             except json.JSONDecodeError:
                 continue  # the line a stopped run was writing
+            if entry.get("jitter") != wanted:
+                raise InputError(
+                    f"{path}: written with detection jitter {entry.get('jitter')}, this run has {wanted}; "
+                    f"use another --out"
+                )
             done[(entry["scene_id"], entry["im_id"])] = entry
     return done
 
@@ -109,7 +142,7 @@ _STATE: dict = {}
 
 def _init_worker(
     root: str, split: str, checkpoint: str | None, obj_ids: tuple[int, ...], device: str, runtime: str,
-    refiner: str | None = None,
+    refiner: str | None = None, jitter: DetectionJitter | None = None,
 ) -> None:
     import warnings
 
@@ -124,6 +157,7 @@ def _init_worker(
     _STATE["dataset"] = dataset
     _STATE["detector"] = Detector(checkpoint, device, runtime=runtime, refiner=refiner)
     _STATE["targets"] = {i: Target.from_model(i, dataset.model(i)) for i in obj_ids}
+    _STATE["jitter"] = jitter
 
 
 def _run_task(task: ImageTask) -> dict:
@@ -132,7 +166,11 @@ def _run_task(task: ImageTask) -> dict:
     record = _STATE["dataset"].image(task.scene_id, task.im_id)
     image = record.rgb()
     targets = [_STATE["targets"][i] for i in task.obj_ids]
-    result = run_image(image, record.camera, targets, _STATE["detector"])
+    detector, jitter = _STATE["detector"], _STATE["jitter"]
+    detections = None
+    if jitter is not None:
+        detections = jitter.apply(detector.detect(image), task.scene_id, task.im_id)
+    result = run_image(image, record.camera, targets, detector, detections)
     estimates = [
         {
             "obj_id": obj_id,
@@ -152,6 +190,7 @@ def _run_task(task: ImageTask) -> dict:
         "pose_seconds": {str(k): round(v, 4) for k, v in result.pose_seconds.items()},
         "detections": len(result.detections),
         "estimates": estimates,
+        "jitter": jitter.to_json() if jitter else None,
     }
 
 
@@ -166,12 +205,14 @@ def run_evaluation(
     runtime: str = "torch",
     ray: str | None = None,
     refiner: str | None = None,
+    jitter: DetectionJitter | None = None,
 ) -> list[dict]:
     """Process every task not yet in OUT/estimates.jsonl, in ``workers`` processes or on the
-    Ray cluster ``ray`` (``cornet.parallel.run_tasks``); returns all entries of the tasks."""
+    Ray cluster ``ray`` (``cornet.parallel.run_tasks``), the detections moved by ``jitter`` if
+    given; returns all entries of the tasks."""
     out.mkdir(parents=True, exist_ok=True)
     log = out / "estimates.jsonl"
-    done = read_progress(log)
+    done = read_progress(log, jitter)
     pending = [t for t in tasks if (t.scene_id, t.im_id) not in done]
     obj_ids = tuple(sorted({o for t in tasks for o in t.obj_ids}))
     if runtime == "onnx" and pending and not str(checkpoint or "").endswith(".onnx"):
@@ -182,7 +223,7 @@ def run_evaluation(
     # Absolute paths: a Ray worker does not start in this directory.
     checkpoint = str(Path(checkpoint).resolve()) if checkpoint else None
     refiner = str(Path(refiner).resolve()) if refiner else None
-    init = (str(Path(dataset.root).resolve()), dataset.split, checkpoint, obj_ids, device, runtime, refiner)
+    init = (str(Path(dataset.root).resolve()), dataset.split, checkpoint, obj_ids, device, runtime, refiner, jitter)
     bar = None
     if progress:
         from tqdm import tqdm

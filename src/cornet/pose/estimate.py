@@ -415,19 +415,15 @@ def estimate_poses(
         return CornerEvidence(corners, detected[:, 0], inliers, matched, detected[members[:, None], relabelled])
 
     if len(top):
-        refined_poses, scores[top], replaced = refine_where_better(
+        refined_poses, scores[top], replaced, refined_masks, refined_windows = refine_where_better(
             model, [poses[k] for k in top], scores[top], image, gradient, camera, settings.image_refine,
             settings.score_crop, settings.orientation_score, [evidence_of(k) for k in top], scoring_model,
         )  # fmt: skip
         for k, pose in zip(top, refined_poses, strict=True):
             poses[k] = pose
-        moved = top[replaced]
-        if len(moved):  # their silhouettes, for the suppression below
-            _, moved_masks, moved_windows = score_poses(
-                scoring_model, [poses[k] for k in moved], image, camera, settings.score_crop,
-                settings.orientation_score, gradient,
-            )  # fmt: skip
-            full_masks[moved] = masks_in_image(moved_masks, moved_windows, camera)
+        if replaced.any():  # their silhouettes, for the suppression below
+            kept = np.flatnonzero(replaced)
+            full_masks[top[kept]] = masks_in_image(refined_masks[kept], refined_windows.take(kept), camera)
         ranking = scores * discount
     times.image_refinement += time.perf_counter() - start
 

@@ -41,7 +41,14 @@ import numpy as np
 from cornet.corners import Corners
 from cornet.geometry import Camera, Pose, project, project_points, twist_jacobian
 from cornet.mesh import CadModel
-from cornet.pose.score import occupied_box, score_poses, score_windows, strongest_gradient, strongest_gradient_at
+from cornet.pose.score import (
+    ScoreWindows,
+    occupied_box,
+    score_poses,
+    score_windows,
+    strongest_gradient,
+    strongest_gradient_at,
+)
 from cornet.pose.simulate import facing_corners
 from cornet.render import get_renderer
 
@@ -112,6 +119,11 @@ class ContourPoints:
     thickness: np.ndarray
     normal_tips: np.ndarray
 
+    @staticmethod
+    def empty() -> ContourPoints:
+        nowhere = np.zeros((0, 3))
+        return ContourPoints(nowhere, np.zeros((0, 2)), np.zeros((0, 2)), np.zeros(0), np.zeros(0), nowhere)
+
     def moved(self, pose: Pose, camera: Camera) -> ContourPoints:
         """The same model points seen at a nearby ``pose``: reprojected, their directions
         turned with them."""
@@ -159,33 +171,36 @@ def _contour_points(
 ) -> ContourPoints:
     """The samples of one rendering: depth (h, w) mm and normals (h, w, 3) of ``window``, a
     crop of ``camera`` magnified by ``scale``."""
-    silhouette = (depth > 0).astype(np.float32)
-    channels = np.concatenate([normals, 2.0 * silhouette[..., None]], axis=2).astype(np.float32)
     # Edge pixels on the object's side, where the depth gives the model point: the outline
     # and sharp creases (normals turning by more than ~40° across a pixel), not the soft
-    # shading of fillets, whose image edges are weak and shifted. Found on the object's box.
+    # shading of fillets, whose image edges are weak and shifted. All of it on the object's
+    # box: its margin holds every edge pixel's 3 × 3 neighbours, and the window's border
+    # where the box reaches it, so the gradients there are those of the whole window.
     box = occupied_box(depth > 0)
-    outline = np.zeros(depth.shape, bool)
-    if box is not None:
-        outline[box] = np.hypot(*strongest_gradient(2.0 * silhouette[box])) > 1.0
+    if box is None:
+        return ContourPoints.empty()
+    inside = depth[box] > 0
+    silhouette = inside.astype(np.float32)
+    channels = np.concatenate([normals[box], 2.0 * silhouette[..., None]], axis=2)
+    outline = np.hypot(*strongest_gradient(2.0 * silhouette)) > 1.0
     edges = outline.copy()
-    if np.isfinite(sharp_crease) and box is not None:  # creases need every pixel's gradient
-        edges[box] |= np.hypot(*strongest_gradient(channels[box])) > sharp_crease
-    ys, xs = np.nonzero(edges & (depth > 0))
+    if np.isfinite(sharp_crease):  # creases need every pixel's gradient
+        edges |= np.hypot(*strongest_gradient(channels)) > sharp_crease
+    ys, xs = np.nonzero(edges & inside)
     if len(xs) == 0:
-        empty = np.zeros((0, 3))
-        return ContourPoints(empty, np.zeros((0, 2)), np.zeros((0, 2)), np.zeros(0), np.zeros(0), empty)
+        return ContourPoints.empty()
     if len(xs) > max_points:  # evenly along the pixel list: deterministic, spread over the outline
         keep = np.linspace(0, len(xs) - 1, max_points).round().astype(int)
         ys, xs = ys[keep], xs[keep]
-    z = depth[ys, xs].astype(np.float64)
     direction = np.stack(strongest_gradient_at(channels, ys, xs), axis=1).astype(np.float64)
     direction /= np.maximum(np.linalg.norm(direction, axis=1, keepdims=True), 1e-12)
+    thickness = _thickness(inside, xs, ys, direction) / scale  # beyond the box, nothing is the object's
+    inset = np.where(outline[ys, xs], 0.5 / scale, 0.0)
+    ys, xs = ys + box[0].start, xs + box[1].start
+    z = depth[ys, xs].astype(np.float64)
     pixels = np.stack([xs, ys], axis=1).astype(np.float64)
     model_points, normal_tips = (_back_project(p, z, window, pose) for p in (pixels, pixels + direction))
-    inset = np.where(outline[ys, xs], 0.5 / scale, 0.0)
-    return ContourPoints(model_points, project(model_points, pose, camera), direction, inset,
-                         _thickness(depth > 0, xs, ys, direction) / scale, normal_tips)  # fmt: skip
+    return ContourPoints(model_points, project(model_points, pose, camera), direction, inset, thickness, normal_tips)
 
 
 def _back_project(pixels: np.ndarray, depth: np.ndarray, camera: Camera, pose: Pose) -> np.ndarray:
@@ -212,7 +227,9 @@ def _pixels_along(
     """``array``'s (h, w, ...) values at the pixels nearest points (N, 2) + s · directions (N, 2),
     s in ``steps`` (S,): (N, S, ...), and which of those pixels lie in it, (N, S) bool (outside,
     the value is the nearest border pixel's)."""
-    pixels = np.rint(points[:, None, :] + steps[None, :, None] * directions[:, None, :]).astype(np.float32)  # (N, S, 2)
+    pixels = steps[None, :, None] * directions[:, None, :]  # (N, S, 2); in place from here: many lines, long
+    pixels += points[:, None, :]
+    pixels = np.rint(pixels, out=pixels).astype(np.float32)
     height, width = array.shape[:2]
     within = (pixels[..., 0] >= 0) & (pixels[..., 0] < width) & (pixels[..., 1] >= 0) & (pixels[..., 1] < height)
     return _gather(array, pixels), within
@@ -255,11 +272,13 @@ def search_edges(
         offsets (N,) pixels and strengths (N,) (|g · n| at the edge, 0 where none).
     """
     steps = np.arange(-np.ceil(half_range), np.ceil(half_range) + 1)
-    positions = image_points[:, None, :] + steps[None, :, None] * normals[:, None, :]  # (N, S, 2)
+    positions = steps[None, :, None] * normals[:, None, :]  # (N, S, 2)
+    positions += image_points[:, None, :]
+    positions = positions.astype(np.float32)
     sampled = cv2.remap(
         np.asarray(gradient, dtype=np.float32),  # no copy of the whole image's gradient per call
-        positions[..., 0].astype(np.float32),
-        positions[..., 1].astype(np.float32),
+        positions[..., 0],
+        positions[..., 1],
         cv2.INTER_LINEAR,
         borderMode=cv2.BORDER_CONSTANT,
         borderValue=0,
@@ -657,7 +676,7 @@ def refine_where_better(
     orientation: bool = True,
     evidence: list[CornerEvidence] | None = None,
     scoring_model: CadModel | None = None,
-) -> tuple[list[Pose], np.ndarray, np.ndarray]:
+) -> tuple[list[Pose], np.ndarray, np.ndarray, np.ndarray, ScoreWindows]:
     """Refine each pose (:func:`refine_to_image`) and keep the result where its gradient score
     beats the pose's ``scores`` (N,), computed with the same ``crop`` and ``orientation``, and
     where it does not contradict the detected corners it was found from, ``evidence``
@@ -668,13 +687,16 @@ def refine_where_better(
     ``model``) is the one ``scores`` were computed with.
 
     Returns:
-        the poses (N,), their scores (N,), and which were replaced (N,) bool.
+        the poses (N,), their scores (N,), which were replaced (N,) bool, and the crop masks
+        (N, h, w) and windows of the refined poses as scored (``cornet.pose.score.score_poses``;
+        those of the replaced poses are the kept poses' own).
     """
     moved = refine_poses_to_image(model, poses, gradient, camera, settings, image)
-    moved_scores, _, _ = score_poses(scoring_model or model, moved, image, camera, crop, orientation, gradient)
+    moved_scores, masks, windows = score_poses(scoring_model or model, moved, image, camera, crop, orientation,
+                                               gradient)  # fmt: skip
     better = moved_scores > np.asarray(scores)
     for k, (start, end) in enumerate(zip(poses, moved, strict=True)):
         if better[k] and evidence is not None:
             better[k] = consistent_with_corners(start, end, evidence[k], camera, settings.corner_noise_px)
     chosen = [m if b else p for p, m, b in zip(poses, moved, better, strict=True)]
-    return chosen, np.where(better, moved_scores, scores), better
+    return chosen, np.where(better, moved_scores, scores), better, masks, windows

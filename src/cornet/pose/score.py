@@ -37,6 +37,10 @@ class ScoreWindows:
     scale: np.ndarray  # (N,)
     origin: np.ndarray  # (N, 2) full-image pixel of the crop's top-left corner
 
+    def take(self, index: np.ndarray) -> ScoreWindows:
+        """The windows of the poses ``index`` (M,) int."""
+        return ScoreWindows([self.cameras[k] for k in index], self.scale[index], self.origin[index])
+
 
 def strongest_gradient(channels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(gx, gy) of the channel with the largest gradient at each pixel; channels (H, W, C)."""
