@@ -19,6 +19,14 @@ from cornet.mesh import CadModel
 from cornet.pose import PoseHypothesis, PoseSettings, StageTimes, estimate_poses
 from cornet.pose.score import image_gradients
 
+# Detections the pose search is given, best-scored first: all the shipped detector returns
+# (DetectorConfig.detections_per_image). In the rendered protocol's cluttered scenes it returns
+# more than 60 in nine images of ten, the 61st scoring 0.67 (median); at 100 instead of 60,
+# 110–116 of 239 target images had their pose detected against 101–105 and 68–70 within 10% of
+# the diameter against 60–65 (two runs against three, the detections moved by 0.01 px between
+# runs), for about 1.5 times the search's time in those scenes.
+MAX_DETECTIONS = 100
+
 
 @dataclass(frozen=True)
 class Target:
@@ -53,9 +61,10 @@ def run_image(
     detector: Detector | None = None,
     detections: Detections | None = None,
     settings: PoseSettings | None = None,
-    max_detections: int = 60,
+    max_detections: int = MAX_DETECTIONS,
 ) -> ImageResult:
-    """Detect corners (unless ``detections`` are given) and estimate each target's poses."""
+    """Detect corners (unless ``detections`` are given) and estimate each target's poses from
+    the ``max_detections`` best-scored detections."""
     camera.check_image(image)
     start = time.perf_counter()
     if detections is None:
@@ -65,11 +74,8 @@ def run_image(
     detection_seconds = time.perf_counter() - start
     if settings is None:
         settings = PoseSettings.for_detector(detector) if detector else PoseSettings()
-    chosen = Detections(
-        detections.boxes[:max_detections],
-        detections.scores[:max_detections],
-        detections.points[:max_detections],
-    )
+    best = np.argsort(-np.asarray(detections.scores), kind="stable")[:max_detections]  # given ones may be unsorted
+    chosen = Detections(detections.boxes[best], detections.scores[best], detections.points[best])
     result = ImageResult(chosen, {}, detection_seconds)
     gradient = image_gradients(image) if targets else None
     for target in targets:
