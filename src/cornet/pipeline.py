@@ -21,10 +21,9 @@ from cornet.pose.score import image_gradients
 
 # Detections the pose search is given, best-scored first: all the shipped detector returns
 # (DetectorConfig.detections_per_image). In the rendered protocol's cluttered scenes it returns
-# more than 60 in nine images of ten, the 61st scoring 0.67 (median); at 100 instead of 60,
-# 110–116 of 239 target images had their pose detected against 101–105 and 68–70 within 10% of
-# the diameter against 60–65 (two runs against three, the detections moved by 0.01 px between
-# runs), for about 1.5 times the search's time in those scenes.
+# more than 60 in nine images of ten, the 61st scoring 0.67 (median); at 100 instead of 60 the
+# protocol detected 47.4 ± 0.5% of the instances against 43.5 ± 1.2%, AR 0.210 ± 0.006 against
+# 0.187 ± 0.004 (scripts/tless_protocol.py --repeats 3), for 1.69 s a search against 1.33 s.
 MAX_DETECTIONS = 100
 
 
