@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import os
+import time
 from collections import defaultdict
 from dataclasses import dataclass
 from pathlib import Path
@@ -167,10 +168,14 @@ def _run_task(task: ImageTask) -> dict:
     image = record.rgb()
     targets = [_STATE["targets"][i] for i in task.obj_ids]
     detector, jitter = _STATE["detector"], _STATE["jitter"]
-    detections = None
-    if jitter is not None:
+    if jitter is None:
+        result = run_image(image, record.camera, targets, detector)
+    else:
+        start = time.perf_counter()
         detections = jitter.apply(detector.detect(image), task.scene_id, task.im_id)
-    result = run_image(image, record.camera, targets, detector, detections)
+        detection_seconds = time.perf_counter() - start
+        result = run_image(image, record.camera, targets, detector, detections)
+        result.detection_seconds = detection_seconds  # run_image times only the detection it runs
     estimates = [
         {
             "obj_id": obj_id,
