@@ -176,10 +176,11 @@ def _contour_points(
     # shading of fillets, whose image edges are weak and shifted. All of it on the object's
     # box: its margin holds every edge pixel's 3 × 3 neighbours, and the window's border
     # where the box reaches it, so the gradients there are those of the whole window.
-    box = occupied_box(depth > 0)
+    occupied = depth > 0
+    box = occupied_box(occupied)
     if box is None:
         return ContourPoints.empty()
-    inside = depth[box] > 0
+    inside = occupied[box]
     silhouette = inside.astype(np.float32)
     channels = np.concatenate([normals[box], 2.0 * silhouette[..., None]], axis=2)
     outline = np.hypot(*strongest_gradient(2.0 * silhouette)) > 1.0
