@@ -15,6 +15,8 @@ from cornet.corners import LABEL_ORDERS, MIRRORED, PERMUTATIONS
 from cornet.data.corner_dataset import CornerTrainingSet, collate, crop_corners, read_corner_samples
 from cornet.detector.checkpoint import CheckpointError, load_model, read_checkpoint, save_checkpoint
 from cornet.detector.model import (
+    OTHER_READINGS_SHARE,
+    ControlPointHead,
     DetectorConfig,
     FramePointHead,
     HeatmapPointHead,
@@ -23,9 +25,12 @@ from cornet.detector.model import (
     decode_points,
     encode_points,
     grow_boxes,
+    jittered_boxes,
+    multiple_choice_loss,
     rotation_from_6d,
 )
-from cornet.detector.train import _initialise_from, append_csv, evaluate
+from cornet.detector.train import TrainSettings, _initialise_from, append_csv, evaluate, train
+from cornet.errors import CornetError
 
 TINY = DetectorConfig(fpn_channels=32, head_hidden=128, point_hidden=64, anchor_sizes=(24, 48, 96, 192))
 
@@ -45,15 +50,19 @@ def test_control_point_codes_decode_to_the_same_image_points():
     assert torch.allclose(encode_points(corners, boxes).abs(), torch.full((20, 7, 2), 0.5, dtype=torch.float64))
 
 
-@pytest.mark.parametrize("point_head", ["fc", "heatmap", "frame"])
-def test_losses_are_finite_and_fall_when_overfitting_one_image(tiny_dataset, point_head):
+@pytest.mark.parametrize(
+    "point_head, hypotheses, rois",
+    [("fc", 1, "proposals"), ("heatmap", 1, "proposals"), ("frame", 1, "proposals"), ("fc", 3, "labels")],
+)
+def test_losses_are_finite_and_fall_when_overfitting_one_image(tiny_dataset, point_head, hypotheses, rois):
     torch.manual_seed(0)
     samples, _ = read_corner_samples(tiny_dataset)
     sample = max(samples, key=lambda s: len(s.boxes))
     dataset = CornerTrainingSet([sample], crop=(288, 288), seed=0, augment=False)
     images, targets = collate([dataset[0]])
     assert len(targets[0]["boxes"]) > 0
-    model = build_model(dataclasses.replace(TINY, point_head=point_head))
+    config = dataclasses.replace(TINY, point_head=point_head, point_hypotheses=hypotheses, point_roi_source=rois)
+    model = build_model(config)
     model.train()
     optimizer = torch.optim.AdamW([p for p in model.parameters() if p.requires_grad], lr=1e-3)
     history = []
@@ -98,6 +107,93 @@ def test_point_weights_scale_each_points_share_of_the_loss():
     assert float(control_point_loss(apex_off, truth, point_weights=weights)) == pytest.approx(6 * plain)
     # the same error on an arm's point keeps its share, whichever relabelling fits it best
     assert float(control_point_loss(arm_off, truth, point_weights=weights)) == pytest.approx(plain)
+
+
+def test_label_boxes_are_moved_and_scaled_by_a_share_of_their_size_each_copy_apart():
+    torch.manual_seed(0)
+    boxes = torch.tensor([[10.0, 20.0, 50.0, 100.0], [200.0, 200.0, 230.0, 215.0]])
+    moved = jittered_boxes(boxes, 0.1, 2000).view(2, 2000, 4)
+    for box, copies in zip(boxes, moved, strict=True):
+        size = box[2:] - box[:2]
+        shift = ((copies[:, 2:] + copies[:, :2]) / 2 - (box[2:] + box[:2]) / 2) / size
+        scale = torch.log((copies[:, 2:] - copies[:, :2]) / size)
+        assert torch.allclose(shift.std(dim=0), torch.full((2,), 0.1), atol=0.01)
+        assert torch.allclose(scale.std(dim=0), torch.full((2,), 0.1), atol=0.01)
+        assert shift.mean(dim=0).abs().max() < 0.01 and scale.mean(dim=0).abs().max() < 0.01
+
+
+def test_only_the_reading_nearest_the_target_learns_from_it_and_the_confidence_learns_which():
+    arms = torch.tensor([[0.3, 0.0], [-0.15, 0.26], [-0.15, -0.26]])
+    truth = torch.cat([torch.zeros(1, 2), arms, -arms]).expand(5, 7, 2)  # a corner seen along its diagonal
+    far = truth + 0.3
+    codes = torch.stack([far, truth[:, list(PERMUTATIONS[2])], far + 0.1], dim=1).requires_grad_(True)  # (5, 3, 7, 2)
+    sure_of_the_right = torch.tensor([[0.0, 9.0, 0.0]]).expand(5, 3)
+    loss = multiple_choice_loss(codes, sure_of_the_right, truth)
+    loss.backward()
+    # The winner (reading 1, exact under a cyclic order) has nothing to learn; the losers are
+    # pulled by the share they get, the same for both (both are beyond smooth-L1's β).
+    assert float(codes.grad[:, 1].abs().max()) == 0.0
+    loser = codes.grad[:, 0].abs().sum()
+    assert float(loser) == pytest.approx(float(codes.grad[:, 2].abs().sum()))
+    assert float(loser) == pytest.approx(OTHER_READINGS_SHARE / 3 * 14, rel=1e-5)  # 14 numbers, mean over 5 RoIs
+    sure_of_the_wrong = torch.tensor([[9.0, 0.0, 0.0]]).expand(5, 3)
+    assert float(multiple_choice_loss(codes, sure_of_the_wrong, truth)) > float(loss) + 4.0
+
+
+def test_a_head_of_several_readings_gives_its_most_confident_one_and_one_reading_as_before():
+    torch.manual_seed(0)
+    head = ControlPointHead(in_features=8 * 49, hidden=16, hypotheses=3)
+    torch.nn.init.normal_(head.fc2.weight, std=1.0)
+    torch.nn.init.normal_(head.confidence.weight, std=1.0)
+    features = torch.randn(32, 8, 7, 7)
+    readings, confidence = head.readings(features)
+    assert readings.shape == (32, 3, 7, 2) and confidence.shape == (32, 3)
+    chosen = confidence.argmax(dim=1)
+    assert len(set(chosen.tolist())) > 1  # the choice is made per RoI
+    assert torch.equal(head(features), readings[torch.arange(32), chosen])
+    single = ControlPointHead(in_features=8 * 49, hidden=16)
+    assert single.confidence is None and single(features).shape == (32, 7, 2)
+    with pytest.raises(ValueError, match="at least 1"):
+        ControlPointHead(8 * 49, 16, hypotheses=0)
+
+
+def test_several_readings_start_near_the_one_of_the_checkpoint_they_fine_tune(tmp_path, capsys):
+    torch.manual_seed(3)
+    source = build_model(TINY).eval()
+    torch.nn.init.normal_(source.roi_heads.point_head.fc2.weight, std=0.05)
+    save_checkpoint(tmp_path / "one.pt", source, TINY, spacing=20.0, input_size=(384, 384))
+    target = build_model(dataclasses.replace(TINY, point_hypotheses=3), pretrained_backbone=False).eval()
+    _initialise_from(target, str(tmp_path / "one.pt"), spacing=20.0)
+    assert "3 readings each start from" in capsys.readouterr().out
+    features = torch.randn(16, TINY.fpn_channels, 7, 7)
+    with torch.no_grad():
+        one = source.roi_heads.point_head(features)
+        readings, _ = target.roi_heads.point_head.readings(features)
+    spread = float((one - one.mean(dim=0)).abs().mean())
+    for k in range(3):
+        assert float((readings[:, k] - one).abs().mean()) < 0.2 * spread
+    assert not torch.equal(readings[:, 0], readings[:, 1])  # apart, so they can part further
+
+
+def test_training_the_point_branch_alone_leaves_the_rest_of_the_detector_as_it_was(tiny_dataset, tmp_path):
+    torch.manual_seed(4)
+    start = build_model(DetectorConfig(), pretrained_backbone=False)
+    save_checkpoint(tmp_path / "start.pt", start, DetectorConfig(), spacing=20.0, input_size=(160, 160))
+    settings = TrainSettings(
+        data=str(tiny_dataset), out=str(tmp_path / "run"), steps=2, batch_size=1, crop=(160, 160),
+        checkpoint_every=100, val_every=10_000, workers=0, threads=1, pretrained=False, seed=5,
+        warmup_steps=1, init=str(tmp_path / "start.pt"), trainable="points", point_hypotheses=2,
+    )  # fmt: skip
+    train(settings, progress=False)
+    before, after = start.state_dict(), read_checkpoint(tmp_path / "run" / "last.pt")["model"]
+    for name in ("backbone.fpn.layer_blocks.0.0.weight", "rpn.head.conv.0.0.weight", "roi_heads.box_head.fc6.weight"):
+        assert torch.equal(before[name], after[name]), name
+    assert not torch.equal(before["roi_heads.point_head.fc1.weight"], after["roi_heads.point_head.fc1.weight"])
+    assert after["roi_heads.point_head.confidence.weight"].abs().sum() > 0
+    with pytest.raises(CornetError, match="trained with --trainable points, resumed with all"):
+        train(dataclasses.replace(settings, steps=3, trainable="all"), resume=True, progress=False)
+    with pytest.raises(CornetError, match="needs --init"):
+        train(dataclasses.replace(settings, out=str(tmp_path / "other"), init=""), progress=False)
 
 
 def test_frame_head_outputs_an_image_of_some_corner_whatever_its_features():

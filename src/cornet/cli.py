@@ -396,6 +396,27 @@ def _add_train(sub) -> None:
         help="relabellings the control-point loss forgives: the three cyclic ones, or all six "
         "(mirrored too; the pose search then tries all six) (default: %(default)s)",
     )
+    p.add_argument(
+        "--point-hypotheses",
+        type=int,
+        default=1,
+        help="corners the fc point branch reads per RoI, each with a confidence, trained by multiple-choice "
+        "learning; the most confident is given (default: %(default)s)",
+    )
+    p.add_argument(
+        "--trainable",
+        default="all",
+        choices=["all", "points"],
+        help="what learns: the whole detector, or the control-point branch alone on the features of "
+        "--init's detector (default: %(default)s)",
+    )
+    p.add_argument(
+        "--point-roi-source",
+        default="proposals",
+        choices=["proposals", "labels"],
+        help="RoIs that train the control points: the positive proposals, or each label's box moved and "
+        "scaled by 10%% four times (default: %(default)s)",
+    )
     p.add_argument("--init", help="start from this checkpoint's weights where they fit (fine-tuning)")
     p.add_argument("--eval-only", action="store_true", help="evaluate --checkpoint on the --val sets and stop")
     p.add_argument("--checkpoint", help="checkpoint for --eval-only (default: the shipped detector)")
@@ -473,6 +494,9 @@ def _run_train(args) -> int:
         point_rois_per_image=args.point_rois,
         label_orders=args.label_orders,
         init=args.init or "",
+        point_hypotheses=args.point_hypotheses,
+        trainable=args.trainable,
+        point_roi_source=args.point_roi_source,
     )
     if args.device.startswith("cuda"):
         import torch

@@ -26,6 +26,14 @@ cyclic relabellings of the target (``control_point_loss``), or of all six with
 ``label_orders="any"``: a corner's image does not always tell its handedness, and a loss
 that insists on it pulls an unsure prediction towards the average of two orders.
 
+The ``"fc"`` branch may read K corners per RoI (``point_hypotheses``) and a confidence for
+each, trained by multiple-choice learning (Guzman-Rivera et al., 2012): only the reading
+nearest the target learns from it (the others a twentieth as much, so none falls idle), and
+the confidence learns which reading that was. Where an image could show two corners, a
+single regression learns their mean, which is neither (its arms come out short, its
+directions between the two); K readings can each stay one corner. Inference gives the most
+confident reading.
+
 Images are not resized (the transform only normalises): corners have a physical size, so
 the scale seen in training must be the scale at test time.
 """
@@ -49,6 +57,10 @@ from cornet.detector.backbone import build_backbone
 
 NUM_POINTS = 7
 CONTROL_POINT_BETA = 0.05
+# Multiple-choice learning: the share of the loss the readings that did not win get, and the
+# weight of the confidence's cross-entropy beside the points' loss.
+OTHER_READINGS_SHARE = 0.05
+CONFIDENCE_WEIGHT = 0.5
 
 
 @dataclass(frozen=True)
@@ -75,9 +87,17 @@ class DetectorConfig:
     # cover the same corner, and the heatmap branch costs ~35 M multiply-adds per RoI.
     point_rois_per_image: int = 256
     label_orders: str = "cyclic"  # or "any": see cornet.corners.LABEL_ORDERS
+    point_hypotheses: int = 1  # corners the "fc" branch reads per RoI, the most confident given
+    # The RoIs that train the control-point branch: the positive proposals, or ("labels") each
+    # label's own box moved and scaled by 10% (σ) four times, nearer the box head's output
+    # that the branch reads at inference than a proposal at IoU 0.5 is.
+    point_roi_source: str = "proposals"
 
 
 POINT_HEADS = ("fc", "heatmap", "frame")
+POINT_ROI_SOURCES = ("proposals", "labels")
+LABEL_BOX_JITTER = 0.1
+LABEL_BOX_COPIES = 4
 
 
 def encode_points(points: torch.Tensor, boxes: torch.Tensor) -> torch.Tensor:
@@ -94,25 +114,57 @@ def decode_points(codes: torch.Tensor, boxes: torch.Tensor) -> torch.Tensor:
     return (codes + 0.5) * size + origin
 
 
-def control_point_loss(
+def reading_losses(
     codes: torch.Tensor, wanted: torch.Tensor, orders=PERMUTATIONS, point_weights: torch.Tensor | None = None
 ) -> torch.Tensor:
-    """Smooth-L1 between predicted and wanted codes (P, 7, 2), summed over the 14 numbers
-    (each point's two weighted by ``point_weights`` (7,), if given), the least over the
-    relabellings ``orders`` of the target, averaged over RoIs.
+    """Smooth-L1 between each of K readings (P, K, 7, 2) and the wanted codes (P, 7, 2),
+    summed over the 14 numbers (each point's two weighted by ``point_weights`` (7,), if given),
+    the least over the relabellings ``orders`` of the target: (P, K).
 
     The canonical order of a label flips where two axes point equally near the image's up
     direction; a loss bound to it would pull predictions near such views towards the average
     of two orders, which is no corner. The pose search tries all three orders anyway.
     """
     table = torch.as_tensor(np.stack(orders), device=wanted.device)  # (O, 7)
-    relabelled = wanted[:, table]  # (P, O, 7, 2)
+    relabelled = wanted[:, None, table]  # (P, 1, O, 7, 2)
     per_order = F.smooth_l1_loss(
-        codes[:, None].expand_as(relabelled), relabelled, beta=CONTROL_POINT_BETA, reduction="none"
-    ).sum(dim=3)  # (P, O, 7)
+        codes[:, :, None].expand(-1, -1, len(orders), -1, -1),
+        relabelled.expand(-1, codes.shape[1], -1, -1, -1),
+        beta=CONTROL_POINT_BETA,
+        reduction="none",
+    ).sum(dim=4)  # (P, K, O, 7)
     if point_weights is not None:
         per_order = per_order * point_weights.to(per_order)
-    return per_order.sum(dim=2).min(dim=1).values.mean()
+    return per_order.sum(dim=3).min(dim=2).values
+
+
+def control_point_loss(
+    codes: torch.Tensor, wanted: torch.Tensor, orders=PERMUTATIONS, point_weights: torch.Tensor | None = None
+) -> torch.Tensor:
+    """:func:`reading_losses` of one reading per RoI, codes (P, 7, 2), averaged over RoIs."""
+    return reading_losses(codes[:, None], wanted, orders, point_weights)[:, 0].mean()
+
+
+def multiple_choice_loss(
+    codes: torch.Tensor, confidence: torch.Tensor, wanted: torch.Tensor, orders=PERMUTATIONS
+) -> torch.Tensor:
+    """The loss of K readings (P, K, 7, 2) with confidence logits (P, K): the best reading's
+    :func:`reading_losses`, the others' with a share of ``OTHER_READINGS_SHARE``, and the
+    cross-entropy of the confidence against the best reading, averaged over RoIs."""
+    losses = reading_losses(codes, wanted, orders)  # (P, K)
+    best = losses.min(dim=1)
+    points = (1 - OTHER_READINGS_SHARE) * best.values.mean() + OTHER_READINGS_SHARE * losses.mean()
+    return points + CONFIDENCE_WEIGHT * F.cross_entropy(confidence, best.indices)
+
+
+def jittered_boxes(boxes: torch.Tensor, sigma: float, copies: int) -> torch.Tensor:
+    """Each box (N, 4) ``copies`` times (N·copies, 4, each box's copies together), its centre
+    moved and its sides scaled by Gaussian factors of σ × its size (from torch's RNG)."""
+    boxes = boxes.repeat_interleave(copies, dim=0)
+    size = boxes[:, 2:] - boxes[:, :2]
+    centre = (boxes[:, 2:] + boxes[:, :2]) / 2 + torch.randn_like(size) * sigma * size
+    half = size * torch.exp(torch.randn_like(size) * sigma) / 2
+    return torch.cat([centre - half, centre + half], dim=1)
 
 
 def grow_boxes(boxes: torch.Tensor, factor: float) -> torch.Tensor:
@@ -123,20 +175,52 @@ def grow_boxes(boxes: torch.Tensor, factor: float) -> torch.Tensor:
 
 
 class ControlPointHead(nn.Module):
-    """Two fully connected layers: pooled RoI features (N, C, 7, 7) → codes (N, 7, 2)."""
+    """Two fully connected layers: pooled RoI features (N, C, 7, 7) → codes (N, 7, 2); with
+    ``hypotheses`` K > 1, K readings and a confidence each, the most confident given."""
 
     pool_scale = 1.0  # features pooled over the box itself
+    # The confidence starts at zero (all readings alike) and must part them within a short
+    # fine-tuning: its logits are scaled up, which AdamW's steps of a fixed size then move faster.
+    confidence_gain = 10.0
 
-    def __init__(self, in_features: int, hidden: int) -> None:
+    def __init__(self, in_features: int, hidden: int, hypotheses: int = 1) -> None:
         super().__init__()
+        if hypotheses < 1:
+            raise ValueError(f"point_hypotheses must be at least 1, got {hypotheses}")
+        self.hypotheses = hypotheses
         self.fc1 = nn.Linear(in_features, hidden)
-        self.fc2 = nn.Linear(hidden, 2 * NUM_POINTS)
+        self.fc2 = nn.Linear(hidden, 2 * NUM_POINTS * hypotheses)
         nn.init.normal_(self.fc2.weight, std=0.001)
         nn.init.zeros_(self.fc2.bias)
+        self.confidence = nn.Linear(hidden, hypotheses) if hypotheses > 1 else None
+        if self.confidence is not None:
+            nn.init.zeros_(self.confidence.weight)
+            nn.init.zeros_(self.confidence.bias)
+
+    def readings(self, features: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """Codes (N, K, 7, 2) and confidence logits (N, K), None for one reading."""
+        hidden = F.relu(self.fc1(features.flatten(1)))
+        codes = self.fc2(hidden).view(-1, self.hypotheses, NUM_POINTS, 2)
+        if self.confidence is None:
+            return codes, None
+        return codes, self.confidence(hidden) * self.confidence_gain
 
     def forward(self, features: torch.Tensor) -> torch.Tensor:
-        hidden = F.relu(self.fc1(features.flatten(1)))
-        return self.fc2(hidden).view(-1, NUM_POINTS, 2)
+        codes, confidence = self.readings(features)
+        if confidence is None:
+            return codes[:, 0]
+        chosen = confidence.argmax(dim=1)[:, None, None, None].expand(-1, 1, NUM_POINTS, 2)
+        return codes.gather(1, chosen)[:, 0]
+
+    @torch.no_grad()
+    def start_from_one_reading(self, weight: torch.Tensor, bias: torch.Tensor, seed: int = 0) -> None:
+        """Every reading starts as the last layer (``weight`` (14, hidden), ``bias`` (14,)) of a
+        one-reading head, moved apart by noise of 5% of the weights' spread: identical
+        readings would tie for every target, and the winner-takes-all loss could never part them."""
+        generator = torch.Generator().manual_seed(seed)
+        noise = torch.randn(self.fc2.weight.shape, generator=generator) * (0.05 * float(weight.std()))
+        self.fc2.weight.copy_(weight.repeat(self.hypotheses, 1) + noise.to(weight))
+        self.fc2.bias.copy_(bias.repeat(self.hypotheses))
 
 
 def rotation_from_6d(six: torch.Tensor) -> torch.Tensor:
@@ -224,6 +308,7 @@ class CornerRoIHeads(RoIHeads):
         point_head: nn.Module,
         point_rois_per_image: int,
         label_orders: tuple[np.ndarray, ...] = PERMUTATIONS,
+        point_roi_source: str = "proposals",
         **kwargs,
     ) -> None:
         super().__init__(*args, **kwargs)
@@ -231,12 +316,24 @@ class CornerRoIHeads(RoIHeads):
         self.point_head = point_head
         self.point_rois_per_image = point_rois_per_image
         self.label_orders = label_orders
+        self.point_roi_source = point_roi_source
+
+    def _pooled(self, features, boxes: list[torch.Tensor], image_shapes) -> torch.Tensor:
+        scale = self.point_head.pool_scale
+        pooled_boxes = [grow_boxes(b, scale) for b in boxes] if scale != 1.0 else boxes
+        return self.point_roi_pool(features, pooled_boxes, image_shapes)
 
     def point_codes(self, features, boxes: list[torch.Tensor], image_shapes) -> torch.Tensor:
         """Codes (N, 7, 2) relative to ``boxes`` (concatenated over images)."""
-        scale = self.point_head.pool_scale
-        pooled_boxes = [grow_boxes(b, scale) for b in boxes] if scale != 1.0 else boxes
-        return self.point_head(self.point_roi_pool(features, pooled_boxes, image_shapes)) * scale
+        return self.point_head(self._pooled(features, boxes, image_shapes)) * self.point_head.pool_scale
+
+    def point_loss(self, features, boxes: list[torch.Tensor], image_shapes, wanted: torch.Tensor) -> torch.Tensor:
+        """The control-point loss of RoIs ``boxes`` whose targets are the codes ``wanted`` (N, 7, 2)."""
+        pooled = self._pooled(features, boxes, image_shapes)
+        if getattr(self.point_head, "hypotheses", 1) > 1:
+            codes, confidence = self.point_head.readings(pooled)
+            return multiple_choice_loss(codes * self.point_head.pool_scale, confidence, wanted, self.label_orders)
+        return control_point_loss(self.point_head(pooled) * self.point_head.pool_scale, wanted, self.label_orders)
 
     def forward(self, features, proposals, image_shapes, targets=None):
         if self.training:
@@ -250,15 +347,22 @@ class CornerRoIHeads(RoIHeads):
             loss_classifier, loss_box_reg = fastrcnn_loss(class_logits, box_regression, labels, regression_targets)
             positive_boxes, positive_points = [], []
             for boxes, matched, label, target in zip(proposals, matched_idxs, labels, targets, strict=True):
+                if self.point_roi_source == "labels":
+                    boxes = jittered_boxes(target["boxes"], LABEL_BOX_JITTER, LABEL_BOX_COPIES)
+                    labelled = torch.arange(len(target["boxes"]), device=boxes.device)
+                    matched = labelled.repeat_interleave(LABEL_BOX_COPIES)
+                    label = torch.ones(len(boxes), dtype=torch.int64, device=boxes.device)
                 positive = torch.where(label > 0)[0]
                 if len(positive) > self.point_rois_per_image:
                     keep = torch.randperm(len(positive), device=positive.device)[: self.point_rois_per_image]
                     positive = positive[keep]
                 positive_boxes.append(boxes[positive])
                 positive_points.append(target["control_points"][matched[positive]])
-            codes = self.point_codes(features, positive_boxes, image_shapes)
             wanted = encode_points(torch.cat(positive_points), torch.cat(positive_boxes))
-            loss_points = control_point_loss(codes, wanted, self.label_orders) if len(wanted) else codes.sum() * 0.0
+            if len(wanted):
+                loss_points = self.point_loss(features, positive_boxes, image_shapes, wanted)
+            else:  # still a graph through the branch, so every rank's backward meets the same parameters
+                loss_points = self.point_codes(features, positive_boxes, image_shapes).sum() * 0.0
             losses = {
                 "loss_classifier": loss_classifier,
                 "loss_box_reg": loss_box_reg,
@@ -311,8 +415,10 @@ def build_model(config: DetectorConfig = DetectorConfig(), pretrained_backbone: 
 
         box_head = TwoMLPHead(config.fpn_channels * 49, config.head_hidden)
         model.roi_heads.box_predictor = FastRCNNPredictor(config.head_hidden, 2)
+    if config.point_hypotheses != 1 and config.point_head != "fc":
+        raise ValueError(f"point_hypotheses > 1 needs the fc point head, not {config.point_head!r}")
     if config.point_head == "fc":
-        pool, point_head = 7, ControlPointHead(config.fpn_channels * 49, config.point_hidden)
+        pool, point_head = 7, ControlPointHead(config.fpn_channels * 49, config.point_hidden, config.point_hypotheses)
     elif config.point_head == "heatmap":
         pool, point_head = 14, HeatmapPointHead(config.fpn_channels)
     elif config.point_head == "frame":
@@ -321,6 +427,8 @@ def build_model(config: DetectorConfig = DetectorConfig(), pretrained_backbone: 
         raise ValueError(f"point_head must be one of {POINT_HEADS}, got {config.point_head!r}")
     if config.label_orders not in LABEL_ORDERS:
         raise ValueError(f"label_orders must be one of {tuple(LABEL_ORDERS)}, got {config.label_orders!r}")
+    if config.point_roi_source not in POINT_ROI_SOURCES:
+        raise ValueError(f"point_roi_source must be one of {POINT_ROI_SOURCES}, got {config.point_roi_source!r}")
     heads = model.roi_heads
     model.roi_heads = CornerRoIHeads(
         heads.box_roi_pool,
@@ -338,6 +446,7 @@ def build_model(config: DetectorConfig = DetectorConfig(), pretrained_backbone: 
         point_head=point_head,
         point_rois_per_image=config.point_rois_per_image,
         label_orders=LABEL_ORDERS[config.label_orders],
+        point_roi_source=config.point_roi_source,
     )
     model.transform = _NoResizeTransform(
         min_size=1, max_size=100000, image_mean=[0.485, 0.456, 0.406], image_std=[0.229, 0.224, 0.225]

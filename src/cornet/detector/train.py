@@ -33,7 +33,7 @@ from cornet.data.corner_dataset import CornerSample, CornerTrainingSet, collate,
 from cornet.detector import distributed
 from cornet.detector.checkpoint import CheckpointError, detector_config, read_checkpoint, save_checkpoint
 from cornet.detector.metrics import BreakdownRow, DetectionTally, PointBreakdown
-from cornet.detector.model import DetectorConfig, build_model, image_to_tensor
+from cornet.detector.model import NUM_POINTS, DetectorConfig, build_model, image_to_tensor
 from cornet.errors import CornetError
 from cornet.io import read_image, read_json, write_image, write_json
 
@@ -64,6 +64,9 @@ class TrainSettings:
     point_rois_per_image: int = 256
     label_orders: str = "cyclic"  # or "any": the loss forgives mirrored orders too
     init: str = ""  # a checkpoint whose weights start the run where they fit (fine-tuning)
+    point_hypotheses: int = 1  # corners the fc point branch reads per RoI (multiple-choice learning)
+    trainable: str = "all"  # or "points": only the control-point branch learns (the rest as --init left it)
+    point_roi_source: str = "proposals"  # or "labels": see DetectorConfig
 
 
 def epoch_order(seed: int, step: int, steps_per_epoch: int, images_per_step: int, count: int) -> tuple[int, np.ndarray]:
@@ -259,18 +262,24 @@ class StopFlag:
             signal.signal(sig, handler)
 
 
-def _initialise_from(model: torch.nn.Module, path: str, spacing: float) -> None:
-    """Copy the weights of checkpoint ``path`` into ``model`` where name and shape agree."""
+TRAINABLE = ("all", "points")
+
+
+def _initialise_from(model: torch.nn.Module, path: str, spacing: float, seed: int = 0) -> None:
+    """Copy the weights of checkpoint ``path`` into ``model`` where name and shape agree; a
+    point branch of several readings starts each from a one-reading checkpoint's."""
     payload = read_checkpoint(path)
     if float(payload["spacing"]) != spacing:
         raise CheckpointError(f"{path}: trained with spacing {payload['spacing']}, the data has {spacing}")
     own = model.state_dict()
-    fitting = {
-        k: v.float() if v.is_floating_point() else v
-        for k, v in payload["model"].items()
-        if k in own and own[k].shape == v.shape
-    }
+    weights = {k: v.float() if v.is_floating_point() else v for k, v in payload["model"].items()}
+    fitting = {k: v for k, v in weights.items() if k in own and own[k].shape == v.shape}
     model.load_state_dict(fitting, strict=False)
+    head = model.roi_heads.point_head
+    last = "roi_heads.point_head.fc2."
+    if getattr(head, "hypotheses", 1) > 1 and weights.get(last + "bias", torch.zeros(0)).shape == (2 * NUM_POINTS,):
+        head.start_from_one_reading(weights[last + "weight"], weights[last + "bias"], seed)
+        print(f"the point branch's {head.hypotheses} readings each start from {path}'s one")
     fresh = sorted({k.rsplit(".", 2)[0] for k in own if k not in fitting})
     print(f"initialised {len(fitting)} of {len(own)} tensors from {path}; new: {', '.join(fresh) or 'none'}")
 
@@ -301,11 +310,23 @@ def _train(settings: TrainSettings, resume: bool, progress: bool, ranks: distrib
     if resume and not last.exists():
         raise CornetError(f"{run}: nothing to resume (no last.pt)")
 
+    if settings.point_hypotheses < 1:
+        raise CornetError(f"--point-hypotheses must be at least 1, got {settings.point_hypotheses}")
+    if settings.point_hypotheses > 1 and settings.point_head != "fc":
+        raise CornetError(f"--point-hypotheses > 1 needs --point-head fc, not {settings.point_head}")
+    if settings.trainable not in TRAINABLE:
+        raise CornetError(f"trainable must be one of {TRAINABLE}, got {settings.trainable!r}")
+    if settings.trainable == "points" and not (settings.init or resume):
+        raise CornetError(
+            "--trainable points trains the control-point branch alone: it needs --init, a detector to start from"
+        )
     config = DetectorConfig(
         backbone=settings.backbone,
         point_head=settings.point_head,
         point_rois_per_image=settings.point_rois_per_image,
         label_orders=settings.label_orders,
+        point_hypotheses=settings.point_hypotheses,
+        point_roi_source=settings.point_roi_source,
     )
     # Each rank its own RoI sampling draws; rank 0's seed is a single process's.
     torch.manual_seed(settings.seed + ranks.rank)
@@ -322,16 +343,24 @@ def _train(settings: TrainSettings, resume: bool, progress: bool, ranks: distrib
             )
         step = int(state["step"])
         previous = read_json(settings_path) if settings_path.exists() else {}
+        if previous.get("trainable", "all") != settings.trainable:
+            raise CornetError(
+                f"{run}: trained with --trainable {previous.get('trainable', 'all')}, resumed with "
+                f"{settings.trainable}; resume it as it was trained"
+            )
         if previous.get("steps") != settings.steps and ranks.is_main:
             print(
                 f"note: total steps changed from {previous.get('steps')} to {settings.steps}; "
                 "the schedule follows the new total"
             )
     model = build_model(config, pretrained_backbone=settings.pretrained and state is None).to(device)
+    if settings.trainable == "points":
+        for name, parameter in model.named_parameters():
+            parameter.requires_grad_(name.startswith("roi_heads.point_head."))
     parameters = [p for p in model.parameters() if p.requires_grad]
     optimizer = torch.optim.AdamW(parameters, lr=settings.lr, weight_decay=settings.weight_decay)
     if state is None and settings.init:
-        _initialise_from(model, settings.init, spacing)
+        _initialise_from(model, settings.init, spacing, settings.seed)
     if state is not None:
         model.load_state_dict(state["model"])
         optimizer.load_state_dict(state["optimizer"])
