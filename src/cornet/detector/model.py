@@ -239,6 +239,7 @@ class FramePointHead(nn.Module):
     the k-th column of a rotation and D = diag(exp(log scales))."""
 
     pool_scale = 1.0  # features pooled over the box itself
+    hypotheses = 1  # readings per RoI (only ControlPointHead reads several)
     # It starts as a cube's corner seen along its diagonal (all three arms equally long, 120°
     # apart) with arms about a third of the box (boxes hold the 7 points plus a margin).
     initial_scale = 0.4
@@ -267,6 +268,7 @@ class HeatmapPointHead(nn.Module):
     (N, 7, 2S, 2S)."""
 
     pool_scale = 1.5  # features pooled over the box grown this much; codes of the grown box
+    hypotheses = 1  # readings per RoI (only ControlPointHead reads several)
 
     def __init__(self, in_channels: int, channels: int = 64) -> None:
         super().__init__()
@@ -330,7 +332,7 @@ class CornerRoIHeads(RoIHeads):
     def point_loss(self, features, boxes: list[torch.Tensor], image_shapes, wanted: torch.Tensor) -> torch.Tensor:
         """The control-point loss of RoIs ``boxes`` whose targets are the codes ``wanted`` (N, 7, 2)."""
         pooled = self._pooled(features, boxes, image_shapes)
-        if getattr(self.point_head, "hypotheses", 1) > 1:
+        if self.point_head.hypotheses > 1:
             codes, confidence = self.point_head.readings(pooled)
             return multiple_choice_loss(codes * self.point_head.pool_scale, confidence, wanted, self.label_orders)
         return control_point_loss(self.point_head(pooled) * self.point_head.pool_scale, wanted, self.label_orders)

@@ -277,7 +277,7 @@ def _initialise_from(model: torch.nn.Module, path: str, spacing: float, seed: in
     model.load_state_dict(fitting, strict=False)
     head = model.roi_heads.point_head
     last = "roi_heads.point_head.fc2."
-    if getattr(head, "hypotheses", 1) > 1 and weights.get(last + "bias", torch.zeros(0)).shape == (2 * NUM_POINTS,):
+    if head.hypotheses > 1 and weights.get(last + "bias", torch.zeros(0)).shape == (2 * NUM_POINTS,):
         head.start_from_one_reading(weights[last + "weight"], weights[last + "bias"], seed)
         print(f"the point branch's {head.hypotheses} readings each start from {path}'s one")
     fresh = sorted({k.rsplit(".", 2)[0] for k in own if k not in fitting})
