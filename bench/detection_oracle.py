@@ -21,10 +21,11 @@ symmetries) per object and variant.
 from __future__ import annotations
 
 import argparse
-import multiprocessing
 import warnings
 
 import numpy as np
+
+from cornet.parallel import spawn_pool
 
 OBJECTS = (7, 8, 20, 26, 29)
 APEX_RADIUS_PX = 8.0
@@ -122,7 +123,7 @@ def main() -> None:
     parser.add_argument("--checkpoint", help="detector checkpoint (default: the shipped one)")
     args = parser.parse_args()
     tasks = [(obj_id, seed) for obj_id in OBJECTS for seed in range(args.scenes)]
-    with multiprocessing.get_context("spawn").Pool(args.workers, _init, (args.checkpoint,)) as pool:
+    with spawn_pool(args.workers, _init, (args.checkpoint,)) as pool:
         rows = list(pool.imap(_run, tasks))
     print("| variant | " + " | ".join(f"T-LESS {o}" for o in OBJECTS) + " | all |")
     print("|---|" + "---|" * (len(OBJECTS) + 1))

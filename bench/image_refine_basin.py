@@ -14,10 +14,11 @@ success only when it already was. Prints the table and draws it.
 from __future__ import annotations
 
 import argparse
-import multiprocessing
 import warnings
 
 import numpy as np
+
+from cornet.parallel import spawn_pool
 
 OBJECTS = (7, 8, 20, 26, 29)
 ROTATIONS = (0.0, 5.0, 10.0, 15.0, 20.0, 30.0)  # degrees
@@ -106,7 +107,7 @@ def main() -> None:
     parser.add_argument("--out", default="docs/images/image_refine_basin.png", help="figure (default: %(default)s)")
     args = parser.parse_args()
     tasks = [(obj_id, s) for obj_id in OBJECTS for s in range(args.scenes)]
-    with multiprocessing.get_context("spawn").Pool(args.workers, initializer=_init) as pool:
+    with spawn_pool(args.workers, _init) as pool:
         errors = np.stack(pool.map(_run, tasks))  # (tasks, R, T, 2)
     before = (errors[..., 0] < 0.1).mean(axis=0)
     after = (errors[..., 1] < 0.1).mean(axis=0)

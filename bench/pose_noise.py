@@ -22,12 +22,13 @@ from __future__ import annotations
 
 import argparse
 import ast
-import multiprocessing
 import time
 import warnings
 from dataclasses import dataclass
 
 import numpy as np
+
+from cornet.parallel import spawn_pool
 
 OBJECTS = (7, 8, 20, 26, 29)
 LEVELS = "1,1;2,4;3,8;4,14;6,20"
@@ -115,8 +116,7 @@ def run_trials(
     if workers <= 1:
         _init(seed, overrides, mirrored, outliers)
         return [t for task in tasks for t in _run(task)]
-    context = multiprocessing.get_context("spawn")
-    with context.Pool(workers, initializer=_init, initargs=(seed, overrides, mirrored, outliers)) as pool:
+    with spawn_pool(workers, _init, (seed, overrides, mirrored, outliers)) as pool:
         return [t for chunk in pool.imap(_run, tasks) for t in chunk]
 
 

@@ -179,13 +179,13 @@ def test_poses_that_meet_while_refined_in_step_follow_one_another(tless_models, 
     twin = _perturbed(start, rng, 0.2, 0.0005, model.diameter)
     twins = [start, twin, _perturbed(pose, rng, 4.0, 0.03, model.diameter)]
     rendered = []
-    contour_points_at = image_refine.contour_points_at
+    rendered_outlines = image_refine._rendered_outlines
 
     def counted(model, poses, *rest):
         rendered.append(len(poses))
-        return contour_points_at(model, poses, *rest)
+        return rendered_outlines(model, poses, *rest)
 
-    monkeypatch.setattr(image_refine, "contour_points_at", counted)
+    monkeypatch.setattr(image_refine, "_rendered_outlines", counted)
     merged = refine_poses_to_image(model, twins, gradient, CAMERA, image=image)
     merged_renders = sum(rendered)
     rendered.clear()

@@ -410,3 +410,27 @@ def test_a_single_corner_with_short_arms_is_brought_back_to_its_depth_by_the_res
 
     assert error(()) > 0.05 * model.diameter  # the scene is one where the restarts matter
     assert error(PoseSettings().depth_restarts) < 0.01 * model.diameter
+
+
+def test_one_thread_and_two_find_the_same_poses_to_the_last_digit(tless_models):
+    from cornet.threads import get_threads, set_threads
+
+    model = tless_models[26]
+    corners = extract_corners(model)
+    rng = np.random.default_rng(5)
+    pose = _random_pose(rng)
+    image = _scene(model, pose, rng).rgb
+    detected = np.concatenate([_visible_detections(model, corners, pose, rng, 2.0, 8, 6.0), _outliers(rng, 8)])
+    before = get_threads()
+    try:
+        results = []
+        for count in (1, 2):
+            set_threads(count)
+            results.append(estimate_poses(model, corners, detected, image, CAMERA, PoseSettings(spacing=SPACING)))
+    finally:
+        set_threads(before)
+    one, two = results
+    assert len(one) == len(two) > 0
+    for a, b in zip(one, two, strict=True):
+        assert np.array_equal(a.pose.matrix(), b.pose.matrix()) and a.score == b.score
+        assert np.array_equal(a.inlier_detections, b.inlier_detections)

@@ -19,6 +19,7 @@ from collections.abc import Callable, Iterable, Iterator
 from typing import Any
 
 from cornet.errors import CornetError
+from cornet.threads import set_threads, share_cores
 
 
 def _ray():
@@ -62,6 +63,7 @@ class _Worker:
     """A Ray actor that runs ``initializer(*initargs)`` once, then tasks, as a pool process does."""
 
     def __init__(self, initializer: Callable, initargs: tuple) -> None:
+        set_threads(1)  # an actor holds one CPU
         initializer(*initargs)
 
     def run(self, function: Callable, task: Any) -> Any:
@@ -111,5 +113,21 @@ def run_tasks(
         for task in tasks:
             yield function(task)
         return
-    with multiprocessing.get_context("spawn").Pool(workers, initializer=initializer, initargs=initargs) as pool:
+    with spawn_pool(workers, initializer, initargs) as pool:
         yield from pool.imap_unordered(function, tasks)
+
+
+def spawn_pool(workers: int, initializer: Callable | None = None, initargs: tuple = ()):
+    """``multiprocessing.Pool(workers, initializer, initargs)`` of spawned processes (a GL
+    context must not cross a fork), each searching poses with its share of the cores'
+    threads (``cornet.threads.share_cores``): ``workers`` processes of two threads each on
+    two cores would contend."""
+    return multiprocessing.get_context("spawn").Pool(
+        workers, initializer=_init_sharing_cores, initargs=(workers, initializer, *initargs)
+    )
+
+
+def _init_sharing_cores(processes: int, initializer: Callable | None, *initargs) -> None:
+    share_cores(processes)
+    if initializer is not None:
+        initializer(*initargs)

@@ -507,27 +507,41 @@ class Renderer:
             depth (N, h, w) float32 mm (0 where empty) and normals (N, h, w, 3) float32, views
             of one (N, h, w, 4) array.
         """
+        read = self.render_depth_normal_tiles(models, poses, cameras, precision)
+        width, height = (cameras[0].width, cameras[0].height) if cameras else (1, 1)
+        tiles = np.empty((len(read), height, width, 4), np.float32)
+        for k, tile in enumerate(read):
+            tiles[k] = tile
+        return tiles[..., 3], tiles[..., :3]
+
+    def render_depth_normal_tiles(
+        self, models: list[CadModel], poses: list[Pose], cameras: list[Camera], precision: str = "f4"
+    ) -> list[np.ndarray]:
+        """:meth:`render_depth_normals`, each rendering left where it was read: (h, w, 4) views
+        (normal, depth) of the framebuffer's pixels, float32 or float16 (``precision``), for
+        callers that copy them a tile at a time (in several threads: a copy of many tiles in
+        one thread cost as much as their drawing)."""
         import moderngl
 
         count = len(poses)
         if not (len(models) == len(cameras) == count):
             raise ValueError("models, poses and cameras must have the same length")
+        if precision not in ("f4", "f2"):
+            raise ValueError(f"precision must be 'f4' or 'f2'. Got {precision!r}")
         if count == 0:
-            return np.zeros((0, 1, 1), np.float32), np.zeros((0, 1, 1, 3), np.float32)
+            return []
         width, height = cameras[0].width, cameras[0].height
         if any(c.width != width or c.height != height for c in cameras):
             raise ValueError("render_depth_normals needs cameras of one size")
         columns = max(1, min(count, MAX_FRAMEBUFFER // width))
         rows_per_pass = max(1, MAX_FRAMEBUFFER // height)
         per_pass = columns * rows_per_pass
-        tiles = np.empty((count, height, width, 4), np.float32)
+        tiles: list[np.ndarray] = []
         ctx = self._ctx
         program = self._geometry_program
         for start in range(0, count, per_pass):
             n = min(per_pass, count - start)
             rows = math.ceil(n / columns)
-            if precision not in ("f4", "f2"):
-                raise ValueError(f"precision must be 'f4' or 'f2'. Got {precision!r}")
             used = (0, 0, columns * width, rows * height)
             fbo = self._tile_framebuffer("tiles" if precision == "f4" else "tiles_f2", used[2], used[3])
             fbo.use()
@@ -547,11 +561,8 @@ class Renderer:
                 fbo.read(viewport=used, components=4, dtype=precision), np.float32 if precision == "f4" else np.float16
             )
             grid = data.reshape(rows, height, columns, width, 4)
-            for row in range(rows):  # one converting copy per row of tiles, into place
-                first = start + row * columns
-                last = min(first + columns, start + n)
-                tiles[first:last] = grid[row, :, : last - first].transpose(1, 0, 2, 3)
-        return tiles[..., 3], tiles[..., :3]
+            tiles += [grid[k // columns, :, k % columns] for k in range(n)]
+        return tiles
 
 
 def _load_triton_first() -> None:

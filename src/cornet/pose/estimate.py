@@ -52,6 +52,7 @@ from cornet.pose.ransac import (
     refine_poses,
 )
 from cornet.pose.score import image_gradients, masks_in_image, score_poses
+from cornet.threads import run_beside, thread_map
 
 
 @dataclass(frozen=True)
@@ -307,6 +308,8 @@ def estimate_poses(
     if len(detected) == 0:
         return []
 
+    # The image's gradients are needed from the scoring on: the pool's threads make them meanwhile.
+    gradient = run_beside(lambda: image_gradients(image) if image_gradient is None else image_gradient)
     start = time.perf_counter()
     model_points = corners.control_points(settings.spacing)
     hypotheses = all_hypotheses(corners.apex, corners.axes, settings.spacing, detected, camera, settings.orders)
@@ -332,10 +335,9 @@ def estimate_poses(
 
     start = time.perf_counter()
     diameter = model.diameter
-    rotations, translations, sources = [], [], []
-    for rule, keep, priority in pools:
-        if len(keep) == 0:
-            continue
+
+    def refine_pool(pool: tuple[MatchRule, np.ndarray, np.ndarray]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        rule, keep, priority = pool
         clusters = cluster_poses(
             hypotheses.R[keep],
             hypotheses.t[keep],
@@ -346,11 +348,15 @@ def estimate_poses(
         )
         R, t = _refine_hypotheses(hypotheses.take(keep[clusters]), rule, settings, model_points, corners, detected,
                                   camera)  # fmt: skip
+        return keep[clusters], R, t
+
+    rotations, translations, sources = [], [], []
+    for starts, R, t in thread_map(refine_pool, [pool for pool in pools if len(pool[1])]):
         # The starts stay candidates beside their refinements (as in LO-RANSAC): where false
         # detections outnumber true ones, refining on all inliers can drag an exact pose away.
-        rotations += [R, hypotheses.R[keep[clusters]]]
-        translations += [t, hypotheses.t[keep[clusters]]]
-        sources += [keep[clusters], keep[clusters]]
+        rotations += [R, hypotheses.R[starts]]
+        translations += [t, hypotheses.t[starts]]
+        sources += [starts, starts]
     refined = hypotheses.take(np.concatenate(sources))
     refined = Hypotheses(np.concatenate(rotations), np.concatenate(translations), refined.corner, refined.detection,
                          refined.sigma)  # fmt: skip
@@ -390,7 +396,7 @@ def estimate_poses(
     start = time.perf_counter()
     poses = [Pose(refined.R[k], refined.t[k]) for k in candidates]
     scoring_model = model.simplified(settings.score_mesh_cell * diameter)
-    gradient = image_gradients(image) if image_gradient is None else image_gradient
+    gradient = gradient.result()
     scores, masks, windows = score_poses(
         scoring_model, poses, image, camera, settings.score_crop, settings.orientation_score, gradient
     )

@@ -33,6 +33,8 @@ of a pixel), so a refined pose can drift where the image has misleading edges:
 
 from __future__ import annotations
 
+import functools
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import cv2
@@ -51,6 +53,7 @@ from cornet.pose.score import (
 )
 from cornet.pose.simulate import facing_corners
 from cornet.render import get_renderer
+from cornet.threads import get_threads, thread_map
 
 
 @dataclass(frozen=True)
@@ -151,12 +154,25 @@ def contour_points_at(
 ) -> list[ContourPoints]:
     """:func:`contour_points` at each of ``poses``, rendered together: one framebuffer's
     tiles and one read for all."""
+    return thread_map(lambda sample: sample(), _rendered_outlines(model, poses, camera, crop, max_points, sharp_crease))
+
+
+def _rendered_outlines(
+    model: CadModel, poses: list[Pose], camera: Camera, crop: tuple[int, int], max_points: int, sharp_crease: float
+) -> list[Callable[[], ContourPoints]]:
+    """The renderings of :func:`contour_points_at`, each with the sampling of its outline
+    left to do (in any thread: each copies its own tile out of the framebuffer's pixels)."""
     if not poses:
         return []
     windows = score_windows(model, poses, camera, crop)
-    depths, normals = get_renderer().render_depth_normals([model] * len(poses), poses, windows.cameras)
-    tiles = zip(depths, normals, windows.cameras, windows.scale, poses, strict=True)
-    return [_contour_points(d, n, w, s, pose, camera, max_points, sharp_crease) for d, n, w, s, pose in tiles]
+    tiles = get_renderer().render_depth_normal_tiles([model] * len(poses), poses, windows.cameras)
+
+    def sample(k: int) -> ContourPoints:
+        tile = np.ascontiguousarray(tiles[k])
+        return _contour_points(tile[..., 3], tile[..., :3], windows.cameras[k], windows.scale[k], poses[k], camera,
+                               max_points, sharp_crease)  # fmt: skip
+
+    return [functools.partial(sample, k) for k in range(len(poses))]
 
 
 def _contour_points(
@@ -483,49 +499,79 @@ def refine_poses_to_image(
             active = _merge_close(poses, active, leader, *settings.merge_within)
         stale = [k for k in active if contours[k] is None
                  or view_change(model, rendered[k], poses[k]) > np.radians(settings.rerender_deg)]  # fmt: skip
-        fresh = contour_points_at(model, [poses[k] for k in stale], camera, settings.crop, settings.max_points)
-        for k, contour in zip(stale, fresh, strict=True):
-            contours[k], rendered[k] = contour, poses[k]
-        for k in active:
-            if k not in stale:
-                contours[k] = contours[k].moved(poses[k], camera)
-        active = [k for k in active if len(contours[k].model_points) >= settings.min_lines]  # too few: stop there
+        samplers = dict(zip(stale, _rendered_outlines(model, [poses[k] for k in stale], camera, settings.crop,
+                                                      settings.max_points, np.inf), strict=True))  # fmt: skip
+
+        def advance(part: list[int], reach: float = half_range, samplers: dict = samplers) -> list[int]:
+            """The round of the poses ``part``, in one thread: their outlines sampled (or
+            the last ones moved), their lines searched, their steps taken; returns those
+            still active."""
+            for k in part:
+                if k in samplers:
+                    contours[k], rendered[k] = samplers[k](), poses[k]
+                else:
+                    contours[k] = contours[k].moved(poses[k], camera)
+            part = [k for k in part if len(contours[k].model_points) >= settings.min_lines]  # too few: stop there
+            moved, enough = _refine_round([poses[k] for k in part], [contours[k] for k in part], gradient, camera,
+                                          settings, reach, image)  # fmt: skip
+            for k, pose in zip(part, moved, strict=True):
+                poses[k] = pose
+            return [k for k, e in zip(part, enough, strict=True) if e]
+
+        # Each pose's round is its own: a share of the poses a thread, the stale ones dealt out in turn.
+        threads = max(1, min(get_threads(), len(active)))
+        active = sorted(k for kept in thread_map(advance, [active[i::threads] for i in range(threads)]) for k in kept)
         if not active:
             break
-        lines = [contours[k] for k in active]
-        groups = np.repeat(np.arange(len(active)), [len(c.model_points) for c in lines])
-        points = np.concatenate([c.image_points for c in lines])
-        normals = np.concatenate([c.normals for c in lines])
-        inset = np.concatenate([c.inset for c in lines])
-        offsets, strength = search_edges(gradient, points, normals, half_range)
-        # Lines whose best edge is weak against the others' (of the same pose) carry no evidence.
-        found = np.zeros(len(points), bool)
-        for g in range(len(active)):
-            own = groups == g
-            if strength[own].any():
-                found[own] = strength[own] > 0.3 * np.percentile(strength[own], 75)
-        if image is not None and settings.colour_contrast is not None:
-            by_colour, contrast = search_outline_by_colour(
-                image, gradient, points, normals, half_range, np.concatenate([c.thickness for c in lines]),
-                groups=groups,
-            )  # fmt: skip
-            separated = (contrast >= settings.colour_contrast) & (inset > 0)  # outline, not creases
-            offsets = np.where(separated, by_colour, offsets)
-            found |= separated
-        targets = points + (offsets + inset)[:, None] * normals
-        enough = np.bincount(groups[found], minlength=len(active)) >= settings.min_lines  # too few: stop there
-        use = found & enough[groups]
-        active = [k for k, e in zip(active, enough, strict=True) if e]
-        if not active:
-            break
+    return [poses[_root(leader, k)] for k in range(len(poses))]
+
+
+def _refine_round(
+    poses: list[Pose],
+    lines: list[ContourPoints],
+    gradient: np.ndarray,
+    camera: Camera,
+    settings: ImageRefineSettings,
+    half_range: float,
+    image: np.ndarray | None,
+) -> tuple[list[Pose], np.ndarray]:
+    """One round of :func:`refine_poses_to_image` for ``poses`` (G) and their outline
+    samples ``lines``: the image's edges sought along the lines within ``half_range``, then
+    the Gauss–Newton steps. Returns the poses moved and which had enough lines (G,) bool
+    (those that had not are returned as they were)."""
+    if not poses:
+        return [], np.zeros(0, bool)
+    groups = np.repeat(np.arange(len(poses)), [len(c.model_points) for c in lines])
+    points = np.concatenate([c.image_points for c in lines])
+    normals = np.concatenate([c.normals for c in lines])
+    inset = np.concatenate([c.inset for c in lines])
+    offsets, strength = search_edges(gradient, points, normals, half_range)
+    # Lines whose best edge is weak against the others' (of the same pose) carry no evidence.
+    found = np.zeros(len(points), bool)
+    for g in range(len(poses)):
+        own = groups == g
+        if strength[own].any():
+            found[own] = strength[own] > 0.3 * np.percentile(strength[own], 75)
+    if image is not None and settings.colour_contrast is not None:
+        by_colour, contrast = search_outline_by_colour(
+            image, gradient, points, normals, half_range, np.concatenate([c.thickness for c in lines]),
+            groups=groups,
+        )  # fmt: skip
+        separated = (contrast >= settings.colour_contrast) & (inset > 0)  # outline, not creases
+        offsets = np.where(separated, by_colour, offsets)
+        found |= separated
+    targets = points + (offsets + inset)[:, None] * normals
+    enough = np.bincount(groups[found], minlength=len(poses)) >= settings.min_lines  # too few: stop there
+    use = found & enough[groups]
+    moved = [pose for pose, e in zip(poses, enough, strict=True) if e]
+    if moved:
         model_points = np.concatenate([c.model_points for c in lines])[use]
         renumbered = (np.cumsum(enough) - 1)[groups[use]]
         for _ in range(settings.steps_per_round):
-            moved = gauss_newton_steps([poses[k] for k in active], model_points, targets[use], normals[use],
-                                       renumbered, camera, settings.huber_px)  # fmt: skip
-            for k, pose in zip(active, moved, strict=True):
-                poses[k] = pose
-    return [poses[_root(leader, k)] for k in range(len(poses))]
+            moved = gauss_newton_steps(moved, model_points, targets[use], normals[use], renumbered, camera,
+                                       settings.huber_px)  # fmt: skip
+    stepped = iter(moved)
+    return [next(stepped) if e else pose for pose, e in zip(poses, enough, strict=True)], enough
 
 
 def _merge_close(poses: list[Pose], active: list[int], leader: list[int], degrees: float, mm: float) -> list[int]:

@@ -18,6 +18,7 @@ from scipy.spatial.transform import Rotation
 
 from cornet.corners import PERMUTATIONS
 from cornet.geometry import Camera, project_posed, twist_jacobian
+from cornet.threads import get_threads, split, thread_map
 
 _CHUNK = 1024  # hypotheses matched at once: bounds memory to about CHUNK × C × D numbers
 _CLUSTER_BLOCK = 64  # poses clustered at once: a (B, B) table, and few wasted when the limit is met
@@ -189,12 +190,15 @@ def match_detections(
         return outputs
     size = np.maximum(np.linalg.norm(detected[:, 1:] - detected[:, :1], axis=2).mean(axis=1), 1.0)
     relabelled = detected[:, np.stack(orders)].astype(np.float32)  # (D, O, 7, 2)
-    for start in range(0, H, _CHUNK):
-        rows = slice(start, min(H, start + _CHUNK))
+
+    def match(rows: slice) -> None:  # each chunk writes its own rows of the outputs
         chunk = [Matches(m.error[rows], m.corner[rows], m.sigma[rows]) for m in outputs]
         _match_chunk(
             hypotheses.R[rows], hypotheses.t[rows], model_points, facing, relabelled, size, camera, rules, chunk
         )  # fmt: skip
+
+    threads = get_threads()
+    thread_map(match, split(H, threads * -(-H // (_CHUNK * threads))))  # chunks of at most _CHUNK, evenly
     return outputs
 
 

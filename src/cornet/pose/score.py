@@ -27,6 +27,7 @@ import numpy as np
 from cornet.geometry import Camera, Pose
 from cornet.mesh import CadModel
 from cornet.render import get_renderer
+from cornet.threads import thread_map
 
 
 @dataclass(frozen=True)
@@ -174,13 +175,17 @@ def score_poses(
             ScoreWindows([], np.zeros(0), np.zeros((0, 2))),
         )
     windows = score_windows(model, poses, camera, crop)
-    depth, normals = get_renderer().render_depth_normals([model] * len(poses), poses, windows.cameras, precision="f2")
+    tiles = get_renderer().render_depth_normal_tiles([model] * len(poses), poses, windows.cameras, precision="f2")
     field = image_gradients(image) if gradients is None else gradients
-    scores = np.zeros(len(poses))
-    for k in range(len(poses)):
+
+    def score(k: int) -> tuple[float, np.ndarray]:  # each thread converts its own tiles
+        tile = tiles[k].astype(np.float32)
+        depth = tile[..., 3]
         window = image_window(field, windows.origin[k], windows.scale[k], crop)
-        scores[k] = gradient_score(window[..., 0], window[..., 1], depth[k], normals[k], orientation)
-    return scores, depth > 0, windows
+        return gradient_score(window[..., 0], window[..., 1], depth, tile[..., :3], orientation), depth > 0
+
+    scores, masks = zip(*thread_map(score, range(len(poses))), strict=True)
+    return np.array(scores, float), np.stack(masks), windows
 
 
 def masks_in_image(masks: np.ndarray, windows: ScoreWindows, camera: Camera, factor: float = 0.25) -> np.ndarray:
