@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import subprocess
 import sys
+from pathlib import PurePosixPath
 
 import numpy as np
 import pytest
@@ -276,8 +277,18 @@ def test_foreign_and_corrupt_checkpoints_fail_clearly(tmp_path):
     with pytest.raises(CheckpointError, match="format 'cornet-detector/0'"):
         read_checkpoint(tmp_path / "old.pt")
     (tmp_path / "broken.pt").write_bytes(b"not a checkpoint")
-    with pytest.raises(CheckpointError, match="not a readable checkpoint"):
+    with pytest.raises(CheckpointError, match="not a readable checkpoint") as refused:
         read_checkpoint(tmp_path / "broken.pt")
+    assert "weights_only" not in str(refused.value)  # never torch's advice to unpickle whatever it holds
+    saved = tmp_path / "whole.pt"
+    torch.save({"format": "cornet-detector/0"}, saved)
+    (tmp_path / "cut.pt").write_bytes(saved.read_bytes()[:100])
+    with pytest.raises(CheckpointError, match=r"cut\.pt: not a readable checkpoint \(RuntimeError: .*zip archive"):
+        read_checkpoint(tmp_path / "cut.pt")
+    torch.save({"format": "cornet-detector/0", "where": PurePosixPath("runs")}, tmp_path / "obj.pt")  # an object
+    with pytest.raises(CheckpointError, match=r"holds more than weights.*Unsupported global") as refused:
+        read_checkpoint(tmp_path / "obj.pt")
+    assert "weights_only" not in str(refused.value) and "add_safe_globals" not in str(refused.value)
     torch.save({"weights": torch.zeros(3)}, tmp_path / "other.pt")
     with pytest.raises(CheckpointError, match="no format field"):
         read_checkpoint(tmp_path / "other.pt")

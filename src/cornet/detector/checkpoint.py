@@ -55,6 +55,19 @@ def _write(path, format_name: str, model: torch.nn.Module, config, spacing: floa
     return write_bytes(path, buffer.getvalue())
 
 
+def _load_failure(error: Exception) -> str:
+    """What torch's refusal to load a file says of the file: its first sentence, or for a file
+    that holds more than weights, the unpickler's own reason. Not torch's advice to load with
+    ``weights_only=False``, which would run whatever code the file holds."""
+    text = str(error)
+    marker = "WeightsUnpickler error:"
+    if marker in text:
+        reason = next((line.strip() for line in text.split(marker, 1)[1].splitlines() if line.strip()), "")
+        return f"it holds more than weights, or was not written by torch.save: {reason.split('. ')[0].rstrip('.')}"
+    first = next((line.strip() for line in text.splitlines() if line.strip()), "")
+    return f"{type(error).__name__}: {first.split('. ')[0].rstrip('.')}"
+
+
 def read_checkpoint(path: str | Path, map_location: str = "cpu", expected: str = CHECKPOINT_FORMAT) -> dict:
     """The checkpoint's dict, checked for format (``expected``); raises CheckpointError with the reason."""
     path = Path(path)
@@ -63,7 +76,7 @@ def read_checkpoint(path: str | Path, map_location: str = "cpu", expected: str =
     try:
         payload = torch.load(path, map_location=map_location, weights_only=True)
     except Exception as error:  # torch raises several types for truncated or foreign files
-        raise CheckpointError(f"{path}: not a readable checkpoint ({type(error).__name__}: {error})") from None
+        raise CheckpointError(f"{path}: not a readable checkpoint ({_load_failure(error)})") from None
     if not isinstance(payload, dict) or "format" not in payload:
         raise CheckpointError(f"{path}: not a cornet checkpoint (no format field)")
     if payload["format"] != expected:
