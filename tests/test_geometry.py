@@ -105,3 +105,21 @@ def test_bad_cameras_and_poses_are_refused_clearly():
         Pose(np.diag([1.0, 1.0, 2.0]), np.zeros(3))
     with pytest.raises(GeometryError, match="shape"):
         Camera(K, 720, 540).check_image(np.zeros((480, 640, 3), np.uint8))
+
+
+def test_many_poses_are_checked_at_once_as_one_is_alone():
+    rng = np.random.default_rng(2)
+    R = np.stack([random_rotation(rng) for _ in range(5)])
+    t = rng.normal(size=(5, 3)) * 100
+    poses = Pose.many(R, t)
+    assert len(poses) == 5
+    assert all(np.array_equal(p.R, r) and np.array_equal(p.t, x) for p, r, x in zip(poses, R, t, strict=True))
+    assert Pose.many(np.zeros((0, 3, 3)), np.zeros((0, 3))) == []
+    sheared = R.copy()
+    sheared[3, 0, 1] += 0.01
+    with pytest.raises(GeometryError, match="must be a rotation"):
+        Pose.many(sheared, t)
+    with pytest.raises(GeometryError, match="finite"):
+        Pose.many(R, np.where(np.arange(15).reshape(5, 3) == 7, np.nan, t))
+    with pytest.raises(GeometryError, match="5 rotations for 4 translations"):
+        Pose.many(R, t[:4])

@@ -115,6 +115,28 @@ class Pose:
         return Pose(np.eye(3), np.zeros(3))
 
     @staticmethod
+    def many(R: np.ndarray, t: np.ndarray) -> list[Pose]:
+        """The poses (R (N, 3, 3), t (N, 3)), checked as the constructor checks one, all at once
+        (the search makes thousands of poses; the check of each alone cost more than its step)."""
+        R = np.asarray(R, dtype=np.float64).reshape(-1, 3, 3)
+        t = np.asarray(t, dtype=np.float64).reshape(-1, 3)
+        if len(R) != len(t):
+            raise GeometryError(f"{len(R)} rotations for {len(t)} translations")
+        if not np.all(np.isfinite(R)) or not np.all(np.isfinite(t)):
+            raise GeometryError("pose R and t must be finite")
+        off = np.abs(np.swapaxes(R, 1, 2) @ R - np.eye(3)).max(axis=(1, 2), initial=0.0)
+        bad = np.flatnonzero((off >= 1e-4) | (np.abs(np.linalg.det(R) - 1.0) >= 1e-4)) if len(R) else []
+        if len(bad):
+            Pose(R[bad[0]], t[bad[0]])  # raises the constructor's error for the first one
+        poses = []
+        for rotation, translation in zip(R, t, strict=True):
+            pose = object.__new__(Pose)
+            object.__setattr__(pose, "R", rotation)
+            object.__setattr__(pose, "t", translation)
+            poses.append(pose)
+        return poses
+
+    @staticmethod
     def from_matrix(T: np.ndarray) -> Pose:
         T = np.asarray(T, dtype=np.float64)
         if T.shape != (4, 4):

@@ -394,7 +394,7 @@ def estimate_poses(
         return []
 
     start = time.perf_counter()
-    poses = [Pose(refined.R[k], refined.t[k]) for k in candidates]
+    poses = Pose.many(refined.R[candidates], refined.t[candidates])
     scoring_model = model.simplified(settings.score_mesh_cell * diameter)
     gradient = gradient.result()
     scores, masks, windows = score_poses(

@@ -434,11 +434,12 @@ def gauss_newton_steps(
     # freeze the depth.
     H += 1e-3 * np.einsum("gii->gi", H)[:, :, None] * np.eye(6) + 1e-9 * np.eye(6)
     delta = -np.linalg.solve(H, gradient[..., None])[..., 0]
-    moved = []
+    rotations, translations = [], []
     for pose, c, d in zip(poses, centre, delta, strict=True):
         rotation = cv2.Rodrigues(d[:3])[0]
-        moved.append(Pose(rotation @ pose.R, rotation @ (pose.t - c) + c + d[3:]))
-    return moved
+        rotations.append(rotation @ pose.R)
+        translations.append(rotation @ (pose.t - c) + c + d[3:])
+    return Pose.many(np.stack(rotations), np.stack(translations))
 
 
 def _sum_by_group(values: np.ndarray, groups: np.ndarray, count: int) -> np.ndarray:

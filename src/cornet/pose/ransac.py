@@ -233,7 +233,8 @@ def _match_chunk(R, t, model_points, facing, relabelled, size, camera, rules, ou
     projected, points = project_posed(R[h[first]], t[h[first]], model_points[c[first]], K)  # (U, 7, 2), (U, 7, 3)
     projected, valid = projected[group], np.all(points[..., 2] > 1.0, axis=1)[group]  # (P, 7, 2), (P,)
     # float32 from here: a pixel's ten-thousandth is far below any tolerance, and half the bytes.
-    offsets = relabelled[d] - projected.astype(np.float32)[:, None]  # (P, O, 7, 2)
+    offsets = np.take(relabelled, d, axis=0)  # (P, O, 7, 2); take: a row copy, not fancy indexing's
+    offsets -= projected.astype(np.float32)[:, None]
     point_distances = np.sqrt(offsets[..., 0] ** 2 + offsets[..., 1] ** 2)  # (P, O, 7)
     apex_distance = point_distances[:, 0, 0]  # the apex is the same under all of them
     rows = np.arange(len(h))
@@ -293,7 +294,8 @@ def _close_pairs(
     rank = np.arange(len(owner)) - (np.cumsum(counts) - counts)[owner]
     d = by_cell[first_in_cell[neighbour_cells[owner]] + rank]
     point = owner // 9
-    near = (u[hs, cs][point] - apexes[d, 0]) ** 2 + (v[hs, cs][point] - apexes[d, 1]) ** 2 < radius[d] ** 2
+    apex_u, apex_v = u[hs, cs], v[hs, cs]
+    near = (apex_u[point] - apexes[:, 0][d]) ** 2 + (apex_v[point] - apexes[:, 1][d]) ** 2 < (radius**2)[d]
     point, d = point[near], d[near]
     return hs[point], cs[point], d
 
