@@ -90,6 +90,10 @@ class Camera:
             )
 
 
+# How far a pose's R may be from orthonormal with determinant +1 (one pose or many at once).
+_POSE_ROTATION_TOLERANCE = 1e-4
+
+
 @dataclass(frozen=True)
 class Pose:
     """A rigid transform from model to camera: ``x_cam = R @ x_model + t`` (t in mm)."""
@@ -102,7 +106,7 @@ class Pose:
         t = np.asarray(self.t, dtype=np.float64).reshape(3)
         if not np.all(np.isfinite(R)) or not np.all(np.isfinite(t)):
             raise GeometryError("pose R and t must be finite")
-        if not is_rotation(R, tol=1e-4):
+        if not is_rotation(R, tol=_POSE_ROTATION_TOLERANCE):
             raise GeometryError(
                 f"pose R must be a rotation (orthonormal, det +1). Got det={np.linalg.det(R):.6f},"
                 f" |R^T R - I|={np.abs(R.T @ R - np.eye(3)).max():.2e}"
@@ -125,7 +129,8 @@ class Pose:
         if not np.all(np.isfinite(R)) or not np.all(np.isfinite(t)):
             raise GeometryError("pose R and t must be finite")
         off = np.abs(np.swapaxes(R, 1, 2) @ R - np.eye(3)).max(axis=(1, 2), initial=0.0)
-        bad = np.flatnonzero((off >= 1e-4) | (np.abs(np.linalg.det(R) - 1.0) >= 1e-4)) if len(R) else []
+        tol = _POSE_ROTATION_TOLERANCE
+        bad = np.flatnonzero((off >= tol) | (np.abs(np.linalg.det(R) - 1.0) >= tol)) if len(R) else []
         if len(bad):
             Pose(R[bad[0]], t[bad[0]])  # raises the constructor's error for the first one
         poses = []

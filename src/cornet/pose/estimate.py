@@ -309,7 +309,7 @@ def estimate_poses(
         return []
 
     # The image's gradients are needed from the scoring on: the pool's threads make them meanwhile.
-    gradient = run_beside(lambda: image_gradients(image) if image_gradient is None else image_gradient)
+    pending_gradient = None if image_gradient is not None else run_beside(lambda: image_gradients(image))
     start = time.perf_counter()
     model_points = corners.control_points(settings.spacing)
     hypotheses = all_hypotheses(corners.apex, corners.axes, settings.spacing, detected, camera, settings.orders)
@@ -396,7 +396,7 @@ def estimate_poses(
     start = time.perf_counter()
     poses = Pose.many(refined.R[candidates], refined.t[candidates])
     scoring_model = model.simplified(settings.score_mesh_cell * diameter)
-    gradient = gradient.result()
+    gradient = image_gradient if pending_gradient is None else pending_gradient.result()
     scores, masks, windows = score_poses(
         scoring_model, poses, image, camera, settings.score_crop, settings.orientation_score, gradient
     )
