@@ -486,10 +486,13 @@ def test_evaluation_gives_the_figures_and_the_breakdown_of_every_labelled_positi
     assert result.figures["corners"] == positives
     assert {"ap50", "recall", "detected", "apex_error_median", "arm_angle_median"} <= set(result.figures)
     groups = [row.group for row in result.breakdown]
-    assert groups[0] == "all" and len(groups) == 7
+    assert groups[0] == "all" and len(groups) == 11
     assert result.breakdown[0].positives == positives
     assert sum(row.positives for row in result.breakdown[1:4]) == positives  # visible groups partition
-    assert sum(row.positives for row in result.breakdown[4:]) == positives  # so do the distance groups
+    assert sum(row.positives for row in result.breakdown[4:7]) == positives  # so do the distance groups
+    assert sum(row.positives for row in result.breakdown[7:]) == positives  # and the convexity groups
+    convex_edges = np.concatenate([s.convex_edges for s in samples])
+    assert result.breakdown[7].positives == (convex_edges == 3).sum() > 0  # the labels' own counts
 
 
 def test_evaluation_measures_a_refiners_points_when_given_one(tiny_dataset):

@@ -103,3 +103,20 @@ def test_one_detection_serves_one_labelled_corner():
     breakdown = PointBreakdown()
     breakdown.add(np.array([0.9]), truths[:1], truths, np.ones(2))
     assert breakdown.rows()[0].detected == pytest.approx(0.5)
+
+
+def test_breakdown_groups_by_convex_edges_only_where_the_labels_tell_them():
+    truths = np.stack([_corner((100, 100)), _corner((300, 100)), _corner((500, 100))])
+    predictions = np.stack([truths[0], _rotated(truths[1], 20.0), truths[2] + 30.0])  # the third missed
+    breakdown = PointBreakdown()
+    breakdown.add(np.full(3, 0.9), predictions, truths, np.ones(3), np.array([3, 0, 0]))
+    rows = {row.group: row for row in breakdown.rows()}
+    outer, inner = rows["3 convex edges (outer)"], rows["no convex edge (inner)"]
+    assert outer.positives == 1 and outer.detected == 1.0 and outer.angle_median == pytest.approx(0.0)
+    assert inner.positives == 2 and inner.detected == pytest.approx(0.5) and inner.angle_median == pytest.approx(20.0)
+    assert rows["2 convex edges"].positives == 0 and rows["1 convex edge"].positives == 0
+    unknown = PointBreakdown()
+    unknown.add(np.full(3, 0.9), predictions, truths, np.ones(3))
+    assert len(unknown.rows()) == len(breakdown.rows()) - 4  # no convexity rows without the counts
+    unknown.add(np.full(3, 0.9), predictions, truths, np.ones(3), np.array([3, 0, 0]))
+    assert len(unknown.rows()) == len(breakdown.rows()) - 4  # nor where only some images tell them

@@ -35,11 +35,13 @@ def small_dataset(tmp_path_factory):
     return out, job
 
 
-def test_stored_labels_are_the_projections_of_the_ground_truth_poses(small_dataset, tless_models):
+def test_stored_labels_are_the_projections_of_the_ground_truth_poses_with_their_convex_edges(
+    small_dataset, tless_models
+):
     out, job = small_dataset
     dataset = BopDataset(out, split=job.split)
     corners_of = {obj_id: extract_corners(model) for obj_id, model in tless_models.items()}
-    checked = 0
+    checked, convexities = 0, set()
     for scene_id in dataset.scene_ids:
         labels = json.loads((dataset.scene_dir(scene_id) / "scene_corners.json").read_text())
         for record in dataset.images(scene_id):
@@ -51,8 +53,11 @@ def test_stored_labels_are_the_projections_of_the_ground_truth_poses(small_datas
                 stored = np.reshape(corner["keypoints"], (7, 3))[:, :2]
                 # Stored poses and points carry a few decimals: agreement to 0.05 px.
                 assert np.abs(stored - expected).max() < 0.05
+                assert corner["convex_edges"] == corners_of[gt.obj_id].edge_convex[corner["corner_id"]].sum()
+                convexities.add(corner["convex_edges"])
                 checked += 1
     assert checked > 20
+    assert {0, 3} <= convexities  # inner and outer corners both labelled
 
 
 def test_dataset_reads_back_with_identical_poses(small_dataset):

@@ -25,8 +25,8 @@ MIN_SEPARATION = 0.35
 @dataclass(frozen=True)
 class CornerSample:
     """One image's corners: boxes (N, 4) [x0, y0, x1, y1], points (N, 7, 2), obj ids (N,),
-    visible fractions (N,), and each one's index among its model's corners (N,; None where
-    not known)."""
+    visible fractions (N,), each one's index among its model's corners (N,) and the count of
+    its convex edges (N,; 0–3); the last two None where the labels do not tell them."""
 
     rgb_path: Path
     boxes: np.ndarray
@@ -34,6 +34,7 @@ class CornerSample:
     obj_ids: np.ndarray
     visible: np.ndarray
     corner_ids: np.ndarray | None = None
+    convex_edges: np.ndarray | None = None
 
 
 def separate(corners: list[dict], min_separation: float) -> list[dict]:
@@ -103,7 +104,12 @@ def read_corner_samples(
             obj_ids = np.array([c["obj_id"] for c in positives], np.int64)
             visible = np.array([c["visible_fraction"] for c in positives], np.float32)
             corner_ids = np.array([c["corner_id"] for c in positives], np.int64)
-            samples.append(CornerSample(rgb, boxes, points, obj_ids, visible, corner_ids))
+            convex_edges = (
+                np.array([c["convex_edges"] for c in positives], np.int64)
+                if all("convex_edges" in c for c in positives)
+                else None  # a dataset made before the labels told them
+            )
+            samples.append(CornerSample(rgb, boxes, points, obj_ids, visible, corner_ids, convex_edges))
     if not samples:
         raise InputError(f"{split_dir}: no complete scene with corner labels")
     return samples, float(spacing)

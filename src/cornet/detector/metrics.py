@@ -20,7 +20,9 @@ of the apex: a relabelling of ``cornet.corners.REVERSED``
 (p + s·a and p − s·a of some axes swapped) fits at least a fifth better than every forgiven
 and every mirrored order (random errors as large as a detector's give that one time in a thousand). Grouped by the
 corner's visible fraction, since partly hidden corners are where a detector is expected to do
-worst, and by its mean projected arm length (far, middle, near corners).
+worst, by its mean projected arm length (far, middle, near corners) and, where the labels tell
+it, by the count of its convex edges: outer corners (three) look unlike inner ones (none), and
+the objects a detector meets need not hold them in the shares it learnt from.
 """
 
 from __future__ import annotations
@@ -65,6 +67,12 @@ def arm_scale(predicted: np.ndarray, truth: np.ndarray) -> float:
 
 VISIBLE_GROUPS = ((0.0, 0.8, "visible 50–80%"), (0.8, 0.99, "visible 80–99%"), (0.99, 1.01, "unoccluded"))
 ARM_GROUPS = ((0.0, 20.0, "arms < 20 px (far)"), (20.0, 28.0, "arms 20–28 px"), (28.0, np.inf, "arms > 28 px (near)"))
+CONVEXITY_GROUPS = (
+    (2.5, 3.5, "3 convex edges (outer)"),
+    (1.5, 2.5, "2 convex edges"),
+    (0.5, 1.5, "1 convex edge"),
+    (-0.5, 0.5, "no convex edge (inner)"),
+)
 
 
 @dataclass(frozen=True)
@@ -125,11 +133,23 @@ class PointBreakdown:
     scales: list[float] = field(default_factory=list)
     mirrored: list[bool] = field(default_factory=list)
     reversed: list[bool] = field(default_factory=list)
+    convex_edges: list[float] = field(default_factory=list)  # per positive, NaN where not known
     detected_visible: list[float] = field(default_factory=list)
     detected_arm_px: list[float] = field(default_factory=list)
+    detected_convex_edges: list[float] = field(default_factory=list)
 
-    def add(self, scores: np.ndarray, points: np.ndarray, gt_points: np.ndarray, gt_visible: np.ndarray) -> None:
-        """One image: detections ``scores`` (D,), ``points`` (D, 7, 2); positives (G, 7, 2), (G,)."""
+    def add(
+        self,
+        scores: np.ndarray,
+        points: np.ndarray,
+        gt_points: np.ndarray,
+        gt_visible: np.ndarray,
+        gt_convex_edges: np.ndarray | None = None,
+    ) -> None:
+        """One image: detections ``scores`` (D,), ``points`` (D, 7, 2); positives' points (G, 7, 2),
+        visible fractions (G,) and, where known, their corners' counts of convex edges (G,)."""
+        unknown = np.full(len(gt_points), np.nan)
+        convex_edges = unknown if gt_convex_edges is None else np.asarray(gt_convex_edges, float)
         chosen = points[scores >= self.min_score]
         arm_px = np.linalg.norm(gt_points[:, 1:] - gt_points[:, :1], axis=2).mean(axis=1)
         found = np.zeros(len(gt_points), bool)
@@ -152,8 +172,10 @@ class PointBreakdown:
                 self.reversed.append(arms_reversed(chosen[d], gt_points[g], self.orders))
                 self.detected_visible.append(float(gt_visible[g]))
                 self.detected_arm_px.append(float(arm_px[g]))
+                self.detected_convex_edges.append(float(convex_edges[g]))
         self.visible.extend(float(v) for v in gt_visible)
         self.arm_px.extend(float(a) for a in arm_px)
+        self.convex_edges.extend(float(c) for c in convex_edges)
         self.detected.extend(bool(f) for f in found)
 
     def _row(self, group: str, among: np.ndarray, detected_among: np.ndarray) -> BreakdownRow:
@@ -177,14 +199,16 @@ class PointBreakdown:
         )
 
     def rows(self) -> list[BreakdownRow]:
-        """All positives, then one row per visible-fraction group and per arm-length group."""
+        """All positives, then one row per visible-fraction group, per arm-length group and, where
+        every positive's convexity is known, per count of convex edges."""
         visible, detected_visible = np.asarray(self.visible), np.asarray(self.detected_visible)
         arm_px, detected_arm_px = np.asarray(self.arm_px), np.asarray(self.detected_arm_px)
+        convex, detected_convex = np.asarray(self.convex_edges), np.asarray(self.detected_convex_edges)
         result = [self._row("all", np.ones(len(visible), bool), np.ones(len(detected_visible), bool))]
-        for groups, of_all, of_detected in (
-            (VISIBLE_GROUPS, visible, detected_visible),
-            (ARM_GROUPS, arm_px, detected_arm_px),
-        ):
+        grouping = [(VISIBLE_GROUPS, visible, detected_visible), (ARM_GROUPS, arm_px, detected_arm_px)]
+        if len(convex) and np.isfinite(convex).all():  # rows over a part of the positives would mislead
+            grouping.append((CONVEXITY_GROUPS, convex, detected_convex))
+        for groups, of_all, of_detected in grouping:
             for low, high, name in groups:
                 result.append(
                     self._row(

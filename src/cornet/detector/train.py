@@ -89,7 +89,7 @@ def learning_rate_factor(step: int, settings: TrainSettings) -> float:
 class Evaluation:
     """Figures of a detector on one validation set: ``figures`` (AP50, recall, point errors, and
     the breakdown's overall apex, arm angle and detected share; the validation log's columns)
-    and the breakdown's rows (all, by visible fraction, by distance)."""
+    and the breakdown's rows (all, by visible fraction, by distance, by convex edges where known)."""
 
     figures: dict[str, float]
     breakdown: list[BreakdownRow]
@@ -122,7 +122,7 @@ def evaluate(
             if refiner is not None:
                 points = refiner.refine(image, points)
             tally.add(boxes, scores, points, sample.boxes, sample.points)
-            breakdown.add(scores, points, sample.points, sample.visible)
+            breakdown.add(scores, points, sample.points, sample.visible, sample.convex_edges)
     model.train(was_training)
     rows = breakdown.rows()
     overall = rows[0]

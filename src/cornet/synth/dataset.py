@@ -16,10 +16,11 @@ scene_corners.json (format ``cornet-scene-corners/1``) follows COCO's keypoint c
     {"format": ..., "spacing": s, "sigma": [[I], [Σ1], [Σ2]],
      "images": {"IM_ID": [{"gt_index", "obj_id", "corner_id", "bbox": [x, y, w, h],
                            "keypoints": [x1, y1, v1, ... x7, y7, v7], "sigma": 0|1|2,
-                           "occluded", "visible_fraction", "positive"}]}}
+                           "occluded", "visible_fraction", "positive", "convex_edges"}]}}
 
 with every corner whose apex is in the image and that faces the camera; ``positive`` marks
-those the detector must find, ``keypoints`` are in canonical order (v = 2 for a positive).
+those the detector must find, ``keypoints`` are in canonical order (v = 2 for a positive);
+``convex_edges`` (0–3) counts the corner's convex edges (3: an outer corner, 0: an inner one).
 """
 
 from __future__ import annotations
@@ -157,7 +158,9 @@ class SceneMaker:
         return SynthImage(spec, out.rgb, out.depth, masks, masks_visib, gt_objects, labels)
 
 
-def _corner_records(labels: CornerLabels, gt_index: int, obj_id: int, width: int, height: int) -> list[dict]:
+def _corner_records(
+    labels: CornerLabels, corners: Corners, gt_index: int, obj_id: int, width: int, height: int
+) -> list[dict]:
     records = []
     for i in range(len(labels.corner_id)):
         apex = labels.points[i, 0]
@@ -181,6 +184,7 @@ def _corner_records(labels: CornerLabels, gt_index: int, obj_id: int, width: int
                 "occluded": bool(labels.occluded[i]),
                 "visible_fraction": round(float(labels.visible_fraction[i]), 3),
                 "positive": bool(labels.positive[i]),
+                "convex_edges": int(corners.edge_convex[labels.corner_id[i]].sum()),
             }
         )
     return records
@@ -216,6 +220,7 @@ def write_scene(maker: SceneMaker, out: Path, scene_id: int, count: int | None =
             if image.labels[gt_index] is not None:
                 corners += _corner_records(
                     image.labels[gt_index],
+                    maker.corners[placed.obj_id],
                     gt_index,
                     placed.obj_id,
                     image.spec.camera.width,
