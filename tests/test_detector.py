@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import dataclasses
+import json
+import shutil
 import subprocess
 import sys
 from pathlib import PurePosixPath
@@ -16,6 +18,7 @@ from cornet.corners import LABEL_ORDERS, MIRRORED, PERMUTATIONS
 from cornet.data.corner_dataset import CornerTrainingSet, collate, crop_corners, read_corner_samples
 from cornet.detector.checkpoint import CheckpointError, load_model, read_checkpoint, save_checkpoint
 from cornet.detector.model import (
+    CONFIDENCE_WEIGHT,
     OTHER_READINGS_SHARE,
     ControlPointHead,
     DetectorConfig,
@@ -108,6 +111,58 @@ def test_point_weights_scale_each_points_share_of_the_loss():
     assert float(control_point_loss(apex_off, truth, point_weights=weights)) == pytest.approx(6 * plain)
     # the same error on an arm's point keeps its share, whichever relabelling fits it best
     assert float(control_point_loss(arm_off, truth, point_weights=weights)) == pytest.approx(plain)
+
+
+def test_roi_weights_give_each_rois_loss_its_share_in_either_point_loss():
+    truth = torch.zeros(2, 7, 2)
+    codes = truth.clone()
+    codes[1] += 1.0  # only the second RoI is wrong
+    plain = float(control_point_loss(codes, truth))
+    assert float(control_point_loss(codes, truth, roi_weights=torch.tensor([1.0, 3.0]))) == pytest.approx(1.5 * plain)
+    assert float(control_point_loss(codes, truth, roi_weights=torch.tensor([3.0, 1.0]))) == pytest.approx(0.5 * plain)
+    readings, confidence = codes[:, None].expand(2, 3, 7, 2), torch.zeros(2, 3)
+    unweighted = float(multiple_choice_loss(readings, confidence, truth))
+    weighted = float(multiple_choice_loss(readings, confidence, truth, roi_weights=torch.tensor([1.0, 3.0])))
+    confidence_share = CONFIDENCE_WEIGHT * float(np.log(3.0))  # uniform logits: the same for either RoI
+    assert weighted - confidence_share == pytest.approx(1.5 * (unweighted - confidence_share))
+
+
+def test_corners_with_at_most_one_convex_edge_get_the_hard_corner_weight(tiny_dataset):
+    heads = build_model(dataclasses.replace(TINY, hard_corner_weight=4.0)).roi_heads
+    target = {"convex_edges": torch.tensor([3, 1, 0, 2])}
+    weights = heads._hard_corner_weights(target, torch.tensor([0, 1, 1, 2, 3]))
+    assert weights.tolist() == [1.0, 4.0, 4.0, 4.0, 1.0]
+    with pytest.raises(ValueError, match="convex_edges"):
+        heads._hard_corner_weights({}, torch.tensor([0]))
+    samples, _ = read_corner_samples(tiny_dataset)
+    sample = max(samples, key=lambda s: len(s.boxes))
+    crop, crop_target = CornerTrainingSet([sample], crop=(288, 288), seed=0, augment=False)[0]
+    assert len(crop_target["convex_edges"]) == len(crop_target["boxes"]) > 0  # one per corner of the crop
+    kinds = crop_target["convex_edges"]
+    assert (kinds <= 1).any() and (kinds > 1).any()  # both kinds, so the weight has something to move
+    losses = {}
+    for weight in (1.0, 4.0):
+        torch.manual_seed(0)
+        model = build_model(dataclasses.replace(TINY, point_roi_source="labels", hard_corner_weight=weight)).train()
+        losses[weight] = {k: float(v) for k, v in model(*collate([(crop, crop_target)])).items()}
+    assert losses[4.0]["loss_points"] != pytest.approx(losses[1.0]["loss_points"])
+    assert losses[4.0]["loss_box_reg"] == pytest.approx(losses[1.0]["loss_box_reg"])  # the points' loss alone
+    with pytest.raises(ValueError, match="hard_corner_weight"):
+        build_model(dataclasses.replace(TINY, hard_corner_weight=0.0))
+
+
+def test_a_hard_corner_weight_on_labels_without_convex_edges_is_refused(tiny_dataset, tmp_path):
+    old = tmp_path / "old"
+    shutil.copytree(tiny_dataset, old)
+    for path in old.glob("train_synth/*/scene_corners.json"):
+        labels = json.loads(path.read_text())
+        for corners in labels["images"].values():
+            for corner in corners:
+                del corner["convex_edges"]
+        path.write_text(json.dumps(labels))
+    settings = TrainSettings(data=str(old), out=str(tmp_path / "run"), steps=1, hard_corner_weight=3.0)
+    with pytest.raises(CornetError, match="convex edges"):
+        train(settings, progress=False)
 
 
 def test_label_boxes_are_moved_and_scaled_by_a_share_of_their_size_each_copy_apart():
@@ -300,9 +355,10 @@ def test_crops_keep_corners_whose_apex_and_most_of_the_box_are_inside():
     boxes = np.array([[10, 10, 50, 50], [90, 90, 130, 130], [-30, 10, 10, 50]], np.float32)
     points = np.zeros((3, 7, 2), np.float32)
     points[:, 0] = [[30, 30], [110, 110], [-10, 30]]
-    kept_boxes, kept_points = crop_corners(boxes, points, 0, 0, 100, 100)
+    kept_boxes, kept_points, kept = crop_corners(boxes, points, 0, 0, 100, 100)
     assert len(kept_boxes) == 1 and np.allclose(kept_points[0, 0], [30, 30])
-    shifted, _ = crop_corners(boxes, points, 5, 5, 100, 100)
+    assert kept.tolist() == [True, False, False]  # which labels the crop's corners are
+    shifted, _, _ = crop_corners(boxes, points, 5, 5, 100, 100)
     assert np.allclose(shifted[0], [5, 5, 45, 45])
 
 

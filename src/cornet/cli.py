@@ -417,6 +417,13 @@ def _add_train(sub) -> None:
         help="RoIs that train the control points: the positive proposals, or each label's box moved and "
         "scaled by 10%% four times (default: %(default)s)",
     )
+    p.add_argument(
+        "--hard-corner-weight",
+        type=float,
+        default=1.0,
+        help="weight of the control-point loss of corners with at most one convex edge (inner corners, a "
+        "step's foot), where unseen objects' errors sit; needs labels with convex_edges (default: %(default)s)",
+    )
     p.add_argument("--init", help="start from this checkpoint's weights where they fit (fine-tuning)")
     p.add_argument("--eval-only", action="store_true", help="evaluate --checkpoint on the --val sets and stop")
     p.add_argument("--checkpoint", help="checkpoint for --eval-only (default: the shipped detector)")
@@ -497,6 +504,7 @@ def _run_train(args) -> int:
         point_hypotheses=args.point_hypotheses,
         trainable=args.trainable,
         point_roi_source=args.point_roi_source,
+        hard_corner_weight=args.hard_corner_weight,
     )
     if args.device.startswith("cuda"):
         import torch

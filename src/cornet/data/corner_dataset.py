@@ -142,8 +142,9 @@ def crop_corners(
     width: int,
     height: int,
     keep_fraction: float = 0.6,
-) -> tuple[np.ndarray, np.ndarray]:
-    """Corners seen in a crop: apex inside and most of the box inside; coordinates shifted."""
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Corners seen in a crop: apex inside and most of the box inside; their boxes and points,
+    shifted, and which of the corners they are (N,) bool."""
     shift = np.array([x0, y0], np.float32)
     boxes = boxes - np.tile(shift, 2)
     points = points - shift
@@ -154,7 +155,7 @@ def crop_corners(
     apex = points[:, 0] if len(points) else np.zeros((0, 2), np.float32)
     inside = (apex[:, 0] >= 0) & (apex[:, 0] < width) & (apex[:, 1] >= 0) & (apex[:, 1] < height)
     keep = inside & (area(clipped) >= keep_fraction * np.maximum(area(boxes), 1e-6))
-    return clipped[keep], points[keep]
+    return clipped[keep], points[keep], keep
 
 
 class CornerTrainingSet(Dataset):
@@ -185,7 +186,7 @@ class CornerTrainingSet(Dataset):
         x0 = int(rng.integers(0, width - crop_w + 1))
         y0 = int(rng.integers(0, height - crop_h + 1))
         image = image[y0 : y0 + crop_h, x0 : x0 + crop_w]
-        boxes, points = crop_corners(sample.boxes, sample.points, x0, y0, crop_w, crop_h)
+        boxes, points, kept = crop_corners(sample.boxes, sample.points, x0, y0, crop_w, crop_h)
         if self.augment:
             image = augment_photometric(image, rng)
         tensor = torch.from_numpy(np.ascontiguousarray(image)).permute(2, 0, 1).float().div_(255.0)
@@ -194,6 +195,8 @@ class CornerTrainingSet(Dataset):
             "labels": torch.ones(len(boxes), dtype=torch.int64),
             "control_points": torch.from_numpy(points).float().reshape(-1, 7, 2),
         }
+        if sample.convex_edges is not None:
+            target["convex_edges"] = torch.from_numpy(sample.convex_edges[kept]).long()
         return tensor, target
 
 

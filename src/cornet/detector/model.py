@@ -92,12 +92,16 @@ class DetectorConfig:
     # label's own box moved and scaled by 10% (σ) four times, nearer the box head's output
     # that the branch reads at inference than a proposal at IoU 0.5 is.
     point_roi_source: str = "proposals"
+    # The control-point loss of corners with at most one convex edge (inner corners, a step's
+    # foot), where unseen objects' errors sit, weighted this many times; 1: as any other corner.
+    hard_corner_weight: float = 1.0
 
 
 POINT_HEADS = ("fc", "heatmap", "frame")
 POINT_ROI_SOURCES = ("proposals", "labels")
 LABEL_BOX_JITTER = 0.1
 LABEL_BOX_COPIES = 4
+HARD_CORNER_CONVEX_EDGES = 1  # corners with at most this many convex edges count as hard
 
 
 def encode_points(points: torch.Tensor, boxes: torch.Tensor) -> torch.Tensor:
@@ -138,23 +142,43 @@ def reading_losses(
     return per_order.sum(dim=3).min(dim=2).values
 
 
+def roi_mean(values: torch.Tensor, roi_weights: torch.Tensor | None = None) -> torch.Tensor:
+    """The mean of per-RoI ``values`` (P,), weighted by ``roi_weights`` (P,) where given."""
+    if roi_weights is None:
+        return values.mean()
+    return (values * roi_weights).sum() / roi_weights.sum().clamp(min=1e-9)
+
+
 def control_point_loss(
-    codes: torch.Tensor, wanted: torch.Tensor, orders=PERMUTATIONS, point_weights: torch.Tensor | None = None
+    codes: torch.Tensor,
+    wanted: torch.Tensor,
+    orders=PERMUTATIONS,
+    point_weights: torch.Tensor | None = None,
+    roi_weights: torch.Tensor | None = None,
 ) -> torch.Tensor:
-    """:func:`reading_losses` of one reading per RoI, codes (P, 7, 2), averaged over RoIs."""
-    return reading_losses(codes[:, None], wanted, orders, point_weights)[:, 0].mean()
+    """:func:`reading_losses` of one reading per RoI, codes (P, 7, 2), averaged over RoIs
+    (weighted by ``roi_weights`` (P,) where given)."""
+    return roi_mean(reading_losses(codes[:, None], wanted, orders, point_weights)[:, 0], roi_weights)
 
 
 def multiple_choice_loss(
-    codes: torch.Tensor, confidence: torch.Tensor, wanted: torch.Tensor, orders=PERMUTATIONS
+    codes: torch.Tensor,
+    confidence: torch.Tensor,
+    wanted: torch.Tensor,
+    orders=PERMUTATIONS,
+    roi_weights: torch.Tensor | None = None,
 ) -> torch.Tensor:
     """The loss of K readings (P, K, 7, 2) with confidence logits (P, K): the best reading's
     :func:`reading_losses`, the others' with a share of ``OTHER_READINGS_SHARE``, and the
-    cross-entropy of the confidence against the best reading, averaged over RoIs."""
+    cross-entropy of the confidence against the best reading, averaged over RoIs (weighted by
+    ``roi_weights`` (P,) where given)."""
     losses = reading_losses(codes, wanted, orders)  # (P, K)
     best = losses.min(dim=1)
-    points = (1 - OTHER_READINGS_SHARE) * best.values.mean() + OTHER_READINGS_SHARE * losses.mean()
-    return points + CONFIDENCE_WEIGHT * F.cross_entropy(confidence, best.indices)
+    points = (1 - OTHER_READINGS_SHARE) * roi_mean(best.values, roi_weights) + OTHER_READINGS_SHARE * roi_mean(
+        losses.mean(dim=1), roi_weights
+    )
+    confidence_loss = F.cross_entropy(confidence, best.indices, reduction="none")
+    return points + CONFIDENCE_WEIGHT * roi_mean(confidence_loss, roi_weights)
 
 
 def jittered_boxes(boxes: torch.Tensor, sigma: float, copies: int) -> torch.Tensor:
@@ -311,6 +335,7 @@ class CornerRoIHeads(RoIHeads):
         point_rois_per_image: int,
         label_orders: tuple[np.ndarray, ...] = PERMUTATIONS,
         point_roi_source: str = "proposals",
+        hard_corner_weight: float = 1.0,
         **kwargs,
     ) -> None:
         super().__init__(*args, **kwargs)
@@ -319,6 +344,7 @@ class CornerRoIHeads(RoIHeads):
         self.point_rois_per_image = point_rois_per_image
         self.label_orders = label_orders
         self.point_roi_source = point_roi_source
+        self.hard_corner_weight = hard_corner_weight
 
     def _pooled(self, features, boxes: list[torch.Tensor], image_shapes) -> torch.Tensor:
         scale = self.point_head.pool_scale
@@ -329,13 +355,30 @@ class CornerRoIHeads(RoIHeads):
         """Codes (N, 7, 2) relative to ``boxes`` (concatenated over images)."""
         return self.point_head(self._pooled(features, boxes, image_shapes)) * self.point_head.pool_scale
 
-    def point_loss(self, features, boxes: list[torch.Tensor], image_shapes, wanted: torch.Tensor) -> torch.Tensor:
-        """The control-point loss of RoIs ``boxes`` whose targets are the codes ``wanted`` (N, 7, 2)."""
+    def point_loss(
+        self,
+        features,
+        boxes: list[torch.Tensor],
+        image_shapes,
+        wanted: torch.Tensor,
+        roi_weights: torch.Tensor | None = None,
+    ) -> torch.Tensor:
+        """The control-point loss of RoIs ``boxes`` whose targets are the codes ``wanted`` (N, 7, 2),
+        each RoI's share weighted by ``roi_weights`` (N,) where given."""
         pooled = self._pooled(features, boxes, image_shapes)
+        scale = self.point_head.pool_scale
         if self.point_head.hypotheses > 1:
             codes, confidence = self.point_head.readings(pooled)
-            return multiple_choice_loss(codes * self.point_head.pool_scale, confidence, wanted, self.label_orders)
-        return control_point_loss(self.point_head(pooled) * self.point_head.pool_scale, wanted, self.label_orders)
+            return multiple_choice_loss(codes * scale, confidence, wanted, self.label_orders, roi_weights)
+        return control_point_loss(self.point_head(pooled) * scale, wanted, self.label_orders, roi_weights=roi_weights)
+
+    def _hard_corner_weights(self, target: dict, corners: torch.Tensor) -> torch.Tensor:
+        """Per RoI of the labelled corners ``corners`` (R,) of one image: ``hard_corner_weight``
+        where the corner has at most ``HARD_CORNER_CONVEX_EDGES`` convex edges, else 1."""
+        if "convex_edges" not in target:
+            raise ValueError("hard_corner_weight needs targets with convex_edges (labels made since 2026-12-18)")
+        hard = target["convex_edges"][corners] <= HARD_CORNER_CONVEX_EDGES
+        return torch.where(hard, self.hard_corner_weight, 1.0).float()
 
     def forward(self, features, proposals, image_shapes, targets=None):
         if self.training:
@@ -347,7 +390,7 @@ class CornerRoIHeads(RoIHeads):
 
         if self.training:
             loss_classifier, loss_box_reg = fastrcnn_loss(class_logits, box_regression, labels, regression_targets)
-            positive_boxes, positive_points = [], []
+            positive_boxes, positive_points, positive_weights = [], [], []
             for boxes, matched, label, target in zip(proposals, matched_idxs, labels, targets, strict=True):
                 if self.point_roi_source == "labels":
                     boxes = jittered_boxes(target["boxes"], LABEL_BOX_JITTER, LABEL_BOX_COPIES)
@@ -360,9 +403,12 @@ class CornerRoIHeads(RoIHeads):
                     positive = positive[keep]
                 positive_boxes.append(boxes[positive])
                 positive_points.append(target["control_points"][matched[positive]])
+                if self.hard_corner_weight != 1.0:
+                    positive_weights.append(self._hard_corner_weights(target, matched[positive]))
             wanted = encode_points(torch.cat(positive_points), torch.cat(positive_boxes))
+            roi_weights = torch.cat(positive_weights) if positive_weights else None
             if len(wanted):
-                loss_points = self.point_loss(features, positive_boxes, image_shapes, wanted)
+                loss_points = self.point_loss(features, positive_boxes, image_shapes, wanted, roi_weights)
             else:  # still a graph through the branch, so every rank's backward meets the same parameters
                 loss_points = self.point_codes(features, positive_boxes, image_shapes).sum() * 0.0
             losses = {
@@ -431,6 +477,8 @@ def build_model(config: DetectorConfig = DetectorConfig(), pretrained_backbone: 
         raise ValueError(f"label_orders must be one of {tuple(LABEL_ORDERS)}, got {config.label_orders!r}")
     if config.point_roi_source not in POINT_ROI_SOURCES:
         raise ValueError(f"point_roi_source must be one of {POINT_ROI_SOURCES}, got {config.point_roi_source!r}")
+    if not config.hard_corner_weight > 0:
+        raise ValueError(f"hard_corner_weight must be > 0, got {config.hard_corner_weight}")
     heads = model.roi_heads
     model.roi_heads = CornerRoIHeads(
         heads.box_roi_pool,
@@ -449,6 +497,7 @@ def build_model(config: DetectorConfig = DetectorConfig(), pretrained_backbone: 
         point_rois_per_image=config.point_rois_per_image,
         label_orders=LABEL_ORDERS[config.label_orders],
         point_roi_source=config.point_roi_source,
+        hard_corner_weight=config.hard_corner_weight,
     )
     model.transform = _NoResizeTransform(
         min_size=1, max_size=100000, image_mean=[0.485, 0.456, 0.406], image_std=[0.229, 0.224, 0.225]

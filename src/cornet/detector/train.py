@@ -67,6 +67,7 @@ class TrainSettings:
     point_hypotheses: int = 1  # corners the fc point branch reads per RoI (multiple-choice learning)
     trainable: str = "all"  # or "points": only the control-point branch learns (the rest as --init left it)
     point_roi_source: str = "proposals"  # or "labels": see DetectorConfig
+    hard_corner_weight: float = 1.0  # see DetectorConfig; needs labels with convex_edges
 
 
 def epoch_order(seed: int, step: int, steps_per_epoch: int, images_per_step: int, count: int) -> tuple[int, np.ndarray]:
@@ -312,6 +313,14 @@ def _train(settings: TrainSettings, resume: bool, progress: bool, ranks: distrib
 
     if settings.point_hypotheses < 1:
         raise CornetError(f"--point-hypotheses must be at least 1, got {settings.point_hypotheses}")
+    if not settings.hard_corner_weight > 0:
+        raise CornetError(f"--hard-corner-weight must be > 0, got {settings.hard_corner_weight}")
+    if settings.hard_corner_weight != 1.0 and any(s.convex_edges is None for s in samples):
+        raise CornetError(
+            f"{settings.data}: its corner labels do not tell the corners' convex edges (a dataset made before "
+            "2026-12-18), which --hard-corner-weight needs: make it again with `cornet synth` (the same seed "
+            "gives the same images and labels), or leave --hard-corner-weight at 1"
+        )
     if settings.point_hypotheses > 1 and settings.point_head != "fc":
         raise CornetError(f"--point-hypotheses > 1 needs --point-head fc, not {settings.point_head}")
     if settings.trainable not in TRAINABLE:
@@ -327,6 +336,7 @@ def _train(settings: TrainSettings, resume: bool, progress: bool, ranks: distrib
         label_orders=settings.label_orders,
         point_hypotheses=settings.point_hypotheses,
         point_roi_source=settings.point_roi_source,
+        hard_corner_weight=settings.hard_corner_weight,
     )
     # Each rank its own RoI sampling draws; rank 0's seed is a single process's.
     torch.manual_seed(settings.seed + ranks.rank)
