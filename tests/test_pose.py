@@ -230,6 +230,22 @@ def test_a_score_taken_on_the_renderings_box_is_the_whole_windows_correlation(tl
     assert gradient_score(ix, iy, depth, normals) == pytest.approx(expected, rel=1e-5)
 
 
+def test_a_pose_reaching_behind_the_camera_gets_a_window_of_the_crops_size(tless_models):
+    # The image refinement can carry a wrong pose until the model straddles the camera's plane:
+    # its projection is then millions of pixels wide, and the window must still be made.
+    model = tless_models[8]
+    lo = model.bounding_box[0]
+    pose = Pose(np.eye(3), np.array([0.0, 0.0, -lo[2] + 1e-4]))
+    windows = score_windows(model, [pose], CAMERA, (160, 120))
+    assert (windows.cameras[0].width, windows.cameras[0].height) == (160, 120)
+    assert 0 < windows.scale[0] < 1e-3
+    near = Pose(np.eye(3), np.array([10.0, -5.0, 650.0]))
+    window = score_windows(model, [near], CAMERA, (160, 120))
+    scaled = CAMERA.scale(window.scale[0])
+    expected = scaled.crop(*(window.origin[0] * window.scale[0]), 160, 120)
+    np.testing.assert_allclose(window.cameras[0].K, expected.K)
+
+
 def test_the_occupied_box_holds_the_mask_and_a_margin_within_the_array():
     mask = np.zeros((20, 30), bool)
     assert occupied_box(mask) is None

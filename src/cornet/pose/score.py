@@ -103,8 +103,12 @@ def score_windows(model: CadModel, poses: list[Pose], camera: Camera, crop: tupl
         k = float(min(1.0, width / extent[0], height / extent[1]))
         center = (lo + hi) / 2
         origin = center - np.array([width, height]) / (2 * k)
-        scaled = camera.scale(k) if k < 1.0 else camera
-        cameras.append(scaled.crop(origin[0] * k, origin[1] * k, width, height))
+        # The window's camera directly: a pose reaching behind the camera has a projection so
+        # large that the whole image, scaled by k, would be less than a pixel wide.
+        K = camera.K.copy()
+        K[:2] *= k
+        K[:2, 2] -= origin * k
+        cameras.append(Camera(K, width, height))
         scales.append(k)
         origins.append(origin)
     return ScoreWindows(cameras, np.array(scales), np.array(origins))
