@@ -1,7 +1,8 @@
 """The whole pipeline on clean scenes of one unseen object: how often is it found?
 
-    python bench/single_object.py [--scenes 12] [--checkpoint PT] [--refiner PT] [--score-threshold 0.3]
-                                  [--label-orders cyclic|any]
+    python bench/single_object.py [--scenes 12] [--first-scene 0] [--checkpoint PT] [--refiner PT]
+                                  [--score-threshold 0.3] [--label-orders cyclic|any]
+                                  [--seed-min-convex-edges K]
 
 For each of the T-LESS objects 7, 8, 20, 26, 29 (never seen in training), renders
 ``--scenes`` scenes with that object alone on a textured plane (no clutter, no occlusion,
@@ -52,16 +53,22 @@ def corner_recall(labelled: np.ndarray, detected: np.ndarray) -> tuple[int, list
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--scenes", type=int, default=12, help="scenes per object")
+    parser.add_argument("--first-scene", type=int, default=0, help="seed of the first scene (default: 0)")
     parser.add_argument("--checkpoint", help="detector checkpoint (default: the shipped one)")
     parser.add_argument("--refiner", help="point refiner checkpoint (cornet train-refiner; default: none)")
     parser.add_argument("--score-threshold", type=float, default=0.3)
     parser.add_argument(
         "--label-orders", choices=sorted(LABEL_ORDERS), help="relabellings the search tries (default: the detector's)"
     )
+    parser.add_argument(
+        "--seed-min-convex-edges", type=int, help="PoseSettings.seed_min_convex_edges (default: the search's)"
+    )
     args = parser.parse_args()
     warnings.simplefilter("ignore", MeshWarning)
     detector = Detector(args.checkpoint, score_threshold=args.score_threshold, refiner=args.refiner)
     settings = replace(PoseSettings.for_detector(detector), label_orders=args.label_orders or detector.label_orders)
+    if args.seed_min_convex_edges is not None:
+        settings = replace(settings, seed_min_convex_edges=args.seed_min_convex_edges)
     print(f"pose search tries the {settings.label_orders} orders")
     print(f"{'object':>6} {'found':>6} {'ceiling':>7} {'corner recall':>13} {'point error px':>14}")
     totals = np.zeros(4)
@@ -70,7 +77,7 @@ def main() -> None:
         found = ceiling = labelled = recalled = 0
         errors: list[float] = []
         symmetries = None
-        for seed in range(args.scenes):
+        for seed in range(args.first_scene, args.first_scene + args.scenes):
             job = SynthJob(single_object_settings(obj_id, label_corners=True), images=1, seed=seed)
             maker = SceneMaker(job, TLESS_MODELS)
             scene = maker.make(0, 0)

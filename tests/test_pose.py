@@ -10,8 +10,9 @@ from cornet.corners import PERMUTATIONS, extract_corners
 from cornet.errors import CornetError
 from cornet.eval.metrics import add_symmetric
 from cornet.geometry import Camera, GeometryError, Pose, axis_angle_to_matrix, project, random_rotation, rotation_angle
+from cornet.parts import pocket_block
 from cornet.pose import PoseSettings, estimate_poses
-from cornet.pose.estimate import _one_per_instance
+from cornet.pose.estimate import StageTimes, _one_per_instance, seed_corners
 from cornet.pose.image_refine import ImageRefineSettings, apex_cost
 from cornet.pose.ransac import (
     Hypotheses,
@@ -162,6 +163,37 @@ def test_detections_in_mirrored_orders_are_explained_when_the_search_tries_all_s
     assert found["any"].inliers >= len(true) - 1
     # Measured: the cyclic search's best pose explains 7 of the 12 and lies 20% of the diameter off.
     assert found["cyclic"] is None or _add(model, found["cyclic"].pose, pose) > 0.05 * model.diameter
+
+
+def test_the_first_poses_come_from_corners_with_enough_convex_edges_or_from_all_where_none_has():
+    corners = extract_corners(pocket_block().model)
+    convex_edges = corners.edge_convex.sum(axis=1)
+    assert sorted(convex_edges) == [0] * 4 + [2] * 4 + [3] * 8  # the pocket's floor, its rim, the block
+    assert np.array_equal(seed_corners(corners, 2), np.flatnonzero(convex_edges >= 2))
+    assert np.array_equal(seed_corners(corners, 0), np.arange(16))
+    floor = corners.subset(np.flatnonzero(convex_edges == 0))
+    assert np.array_equal(seed_corners(floor, 2), np.arange(4))
+    with pytest.raises(CornetError, match="seed_min_convex_edges"):
+        PoseSettings(seed_min_convex_edges=4)
+
+
+def test_poses_seeded_by_outer_corners_alone_still_count_the_inner_ones_as_inliers():
+    part = pocket_block()
+    model, corners = part.model, extract_corners(part.model)
+    seeding = corners.edge_convex.sum(axis=1) >= 2
+    # Looking into the pocket from above: its floor's corners face the camera with the block's.
+    pose = Pose(axis_angle_to_matrix([1.0, 0.2, 0.0], np.radians(150)), np.array([-40.0, 20.0, 500.0]))
+    facing = facing_corners(corners, pose)
+    assert (~seeding[facing]).sum() >= 2 and seeding[facing].sum() >= 2
+    rng = np.random.default_rng(3)
+    detected = noisy_detections(corners, facing, pose, CAMERA, SPACING, rng, 0.5, 0.5)
+    image = _scene(model, pose, rng).rgb
+    times = StageTimes()
+    settings = PoseSettings(spacing=SPACING, seed_min_convex_edges=2)
+    results = estimate_poses(model, corners, detected, image, CAMERA, settings, times)
+    assert times.counts["hypotheses"] <= seeding.sum() * len(detected) * 3
+    assert _add(model, results[0].pose, pose) < 0.02 * model.diameter
+    assert (~seeding[results[0].corners]).sum() >= 2
 
 
 def test_a_single_visible_corner_still_gives_a_pose_near_the_truth(tless_models):

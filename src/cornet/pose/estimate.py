@@ -31,7 +31,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -114,10 +114,20 @@ class PoseSettings:
     # The relabellings of a detection tried ("cyclic": I, Σ1, Σ2; "any": the mirrored ones
     # too, for a detector that was trained to label corners in either handedness).
     label_orders: str = "cyclic"
+    # First poses only from the CAD corners with at least this many convex edges, where the
+    # model has any (0: from all); the others still count as inliers. The shipped detector
+    # reads corners with one convex edge or none at 17–19 px against 7 px for outer ones, but
+    # leaving them out (2) found about as many: bench/single_object.py 42.5% of 240 scenes
+    # against 40%, the rendered protocol AR 0.254 against 0.248 and 65.5% within 10% against
+    # 66.7%; and fewer where every kind is read alike (bench/pose_noise.py 80% against 87%).
+    seed_min_convex_edges: int = 0
 
     def __post_init__(self) -> None:
         if self.label_orders not in LABEL_ORDERS:
             raise CornetError(f"label_orders must be one of {tuple(LABEL_ORDERS)}, got {self.label_orders!r}")
+        if not 0 <= self.seed_min_convex_edges <= 3:
+            count = self.seed_min_convex_edges
+            raise CornetError(f"seed_min_convex_edges: a corner has 0 to 3 convex edges, got {count}")
 
     @property
     def orders(self) -> tuple[np.ndarray, ...]:
@@ -274,6 +284,13 @@ def _one_per_instance(
     return chosen
 
 
+def seed_corners(corners: Corners, min_convex_edges: int) -> np.ndarray:
+    """(S,) indices of the corners with at least ``min_convex_edges`` convex edges; all of
+    them where none has that many."""
+    seeds = np.flatnonzero(corners.edge_convex.sum(axis=1) >= min_convex_edges)
+    return seeds if len(seeds) else np.arange(len(corners))
+
+
 def estimate_poses(
     model: CadModel,
     corners: Corners,
@@ -312,7 +329,10 @@ def estimate_poses(
     pending_gradient = None if image_gradient is not None else run_beside(lambda: image_gradients(image))
     start = time.perf_counter()
     model_points = corners.control_points(settings.spacing)
-    hypotheses = all_hypotheses(corners.apex, corners.axes, settings.spacing, detected, camera, settings.orders)
+    seeds = seed_corners(corners, settings.seed_min_convex_edges)
+    hypotheses = all_hypotheses(corners.apex[seeds], corners.axes[seeds], settings.spacing, detected, camera,
+                                settings.orders)  # fmt: skip
+    hypotheses = replace(hypotheses, corner=seeds[hypotheses.corner])
     times.pnp += time.perf_counter() - start
     times.counts["hypotheses"] = len(hypotheses)
 
