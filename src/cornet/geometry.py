@@ -68,11 +68,14 @@ class Camera:
         """(width, height)."""
         return self.width, self.height
 
-    def crop(self, x0: float, y0: float, width: int, height: int) -> Camera:
-        """The camera seeing the window [x0, x0 + width) × [y0, y0 + height) of this one."""
+    def crop(self, x0: float, y0: float, width: int, height: int, scale: float = 1.0) -> Camera:
+        """The camera seeing the window of this one from (x0, y0) (this image's pixels),
+        resampled by ``scale`` to ``width`` × ``height`` pixels: it spans width / scale of
+        this image's pixels across."""
         K = self.K.copy()
-        K[0, 2] -= x0
-        K[1, 2] -= y0
+        K[:2] *= scale
+        K[0, 2] -= x0 * scale
+        K[1, 2] -= y0 * scale
         return Camera(K, width, height)
 
     def scale(self, factor: float) -> Camera:

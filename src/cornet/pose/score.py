@@ -103,12 +103,9 @@ def score_windows(model: CadModel, poses: list[Pose], camera: Camera, crop: tupl
         k = float(min(1.0, width / extent[0], height / extent[1]))
         center = (lo + hi) / 2
         origin = center - np.array([width, height]) / (2 * k)
-        # The window's camera directly: a pose reaching behind the camera has a projection so
+        # Not camera.scale(k).crop(...): a pose reaching behind the camera has a projection so
         # large that the whole image, scaled by k, would be less than a pixel wide.
-        K = camera.K.copy()
-        K[:2] *= k
-        K[:2, 2] -= origin * k
-        cameras.append(Camera(K, width, height))
+        cameras.append(camera.crop(origin[0], origin[1], width, height, scale=k))
         scales.append(k)
         origins.append(origin)
     return ScoreWindows(cameras, np.array(scales), np.array(origins))
