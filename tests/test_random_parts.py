@@ -16,7 +16,7 @@ from cornet.geometry import project
 from cornet.io import InputError
 from cornet.mesh import load_mesh
 from cornet.synth.dataset import SynthJob, synthesize
-from cornet.synth.random_parts import is_random_part, random_part, random_part_id
+from cornet.synth.random_parts import is_random_part, random_part, random_part_id, random_parts
 from cornet.synth.scene import SceneSettings
 
 
@@ -48,13 +48,19 @@ def test_random_part_share_outside_zero_to_one_is_refused():
         SceneSettings(random_parts=4, random_part_share=1.5)
 
 
-def test_dataset_labels_random_parts_by_the_models_it_stores(tmp_path):
-    settings = SceneSettings(objects=(25,), instances=(3, 4), primitives=(0, 0), random_parts=3, random_part_share=0.7)
+@pytest.mark.parametrize("family", ["machined", "moulded"])
+def test_dataset_labels_random_parts_by_the_models_it_stores(tmp_path, family):
+    settings = SceneSettings(
+        objects=(25,), instances=(3, 4), primitives=(0, 0), random_parts=3, random_part_share=0.7,
+        random_part_family=family,
+    )  # fmt: skip
     job = SynthJob(settings, images=2, seed=5, images_per_scene=2)
     out = tmp_path / "data"
     synthesize(out, job, TLESS_MODELS, workers=1, progress=False)
     dataset = BopDataset(out, split=job.split)
     stored = {k: load_mesh(out / "models" / f"obj_{random_part_id(k):06d}.ply") for k in range(3)}
+    for k, model in random_parts(3, family).items():  # the family asked for, not another
+        assert stored[k - random_part_id(0)].diameter == pytest.approx(model.diameter, rel=1e-4)
     corners_of = {random_part_id(k): extract_corners(model) for k, model in stored.items()}
     checked = 0
     for scene_id in dataset.scene_ids:
@@ -76,7 +82,7 @@ def test_a_dataset_written_before_random_parts_existed_resumes_and_refuses_them(
     out = tmp_path / "data"
     synthesize(out, job, TLESS_MODELS, workers=1, progress=False)
     config = json.loads((out / "synth_config.json").read_text())
-    for key in ("random_parts", "random_part_share"):
+    for key in ("random_parts", "random_part_share", "random_part_family"):
         del config["settings"][key]
     (out / "synth_config.json").write_text(json.dumps(config))
     assert synthesize(out, job, TLESS_MODELS, workers=1, progress=False) == 0
@@ -91,4 +97,6 @@ def test_synth_command_refuses_a_share_outside_zero_to_one(tmp_path, capsys):
     arguments = ["synth", "--out", str(tmp_path / "d"), "--images", "1", "--random-parts", "3"]
     assert main([*arguments, "--random-part-share", "2"]) == 2
     assert "--random-part-share" in capsys.readouterr().err
+    assert main([*arguments, "--random-part-family", "cast"]) == 2
+    assert "--random-part-family" in capsys.readouterr().err
     assert not (tmp_path / "d").exists()

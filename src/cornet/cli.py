@@ -257,6 +257,12 @@ def _add_synth(sub) -> None:
         default=0.5,
         help="share of the labelled instances that are random parts (default: %(default)s)",
     )
+    p.add_argument(
+        "--random-part-family",
+        default="machined",
+        help="machined: blocks with notches, steps, pockets and bosses; moulded: trays with ribs and bosses, "
+        "placed upright, whose inner corners face the camera (default: %(default)s)",
+    )
     p.add_argument("--no-corner-labels", action="store_true", help="skip corner labels (test sets)")
     p.add_argument("--split", default="train_synth", help="split folder name (default: %(default)s)")
     p.add_argument("--images-per-scene", type=int, default=25, help="images per scene folder (default: %(default)s)")
@@ -303,6 +309,7 @@ def _synth_job(args):
             label_corners=not args.no_corner_labels,
             random_parts=args.random_parts,
             random_part_share=args.random_part_share,
+            random_part_family=args.random_part_family,
         )
     except ValueError as error:  # the settings' own checks, e.g. a share outside [0, 1]
         raise CornetError(f"synth: {error}") from None

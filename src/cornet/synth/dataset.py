@@ -123,7 +123,7 @@ class SceneMaker:
         self.job = job
         ids = sorted(set(job.settings.objects) | set(job.settings.distractors))
         self.models: dict[int, CadModel] = {i: load_mesh(find_model_file(models_dir, i)) for i in ids}
-        self.models.update(random_parts(job.settings.random_parts))
+        self.models.update(random_parts(job.settings.random_parts, job.settings.random_part_family))
         self.corners: dict[int, Corners] = {i: extract_corners(m) for i, m in self.models.items()}
         self.primitives = primitive_library() if job.settings.primitives[1] > 0 else []
         self.renderer = get_renderer()
@@ -263,19 +263,21 @@ def prepare_dataset(out: Path, job: SynthJob, models_dir: Path) -> None:
                 f"same options, or choose another --out"
             )
     copy_models(out, sorted(set(job.settings.objects) | set(job.settings.distractors)), models_dir,
-                job.settings.random_parts)  # fmt: skip
+                job.settings.random_parts, job.settings.random_part_family)  # fmt: skip
     write_json(config_path, job.to_json())
 
 
-def copy_models(out: Path, obj_ids: list[int], models_dir: Path, random_part_count: int = 0) -> None:
-    """models/obj_XXXXXX.ply for each id and the first ``random_part_count`` random parts, and a
-    models_info.json covering all models there."""
+def copy_models(
+    out: Path, obj_ids: list[int], models_dir: Path, random_part_count: int = 0, random_part_family: str = "machined"
+) -> None:
+    """models/obj_XXXXXX.ply for each id and the first ``random_part_count`` random parts of
+    ``random_part_family``, and a models_info.json covering all models there."""
     folder = out / "models"
     for obj_id in obj_ids:
         target = folder / f"obj_{obj_id:06d}.ply"
         if not target.exists():
             write_bytes(target, find_model_file(models_dir, obj_id).read_bytes())
-    for obj_id, model in random_parts(random_part_count).items():
+    for obj_id, model in random_parts(random_part_count, random_part_family).items():
         target = folder / f"obj_{obj_id:06d}.ply"
         if not target.exists():
             write_bytes(target, model.trimesh.export(file_type="ply"))

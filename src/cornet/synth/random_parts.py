@@ -18,6 +18,9 @@ from manifold3d import Manifold
 from cornet.mesh import CadModel
 
 RANDOM_PART_ID_BASE = 1000  # random part k (0-based) has object id RANDOM_PART_ID_BASE + 1 + k
+# "machined": this module's blocks; "moulded": trays with ribs and bosses whose inner corners
+# face the camera (cornet.synth.moulded_parts), placed upright.
+PART_FAMILIES = ("machined", "moulded")
 
 
 def random_part_id(index: int) -> int:
@@ -28,8 +31,15 @@ def is_random_part(obj_id: int) -> bool:
     return obj_id > RANDOM_PART_ID_BASE
 
 
-def random_parts(count: int) -> dict[int, CadModel]:
-    """The first ``count`` random parts (family 0), by object id."""
+def random_parts(count: int, family: str = "machined") -> dict[int, CadModel]:
+    """The first ``count`` random parts of ``family`` (one of :data:`PART_FAMILIES`; seed 0),
+    by object id."""
+    if family not in PART_FAMILIES:
+        raise ValueError(f"random part family must be one of {', '.join(PART_FAMILIES)}. Got {family!r}")
+    if family == "moulded":
+        from cornet.synth.moulded_parts import moulded_part
+
+        return {random_part_id(k): moulded_part(k) for k in range(count)}
     return {random_part_id(k): random_part(k) for k in range(count)}
 
 

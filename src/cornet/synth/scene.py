@@ -16,7 +16,8 @@ import trimesh
 from cornet.geometry import Camera, Pose, axis_angle_to_matrix, look_at, random_rotation
 from cornet.mesh import CadModel, from_trimesh
 from cornet.render import Light, Material, Renderer, Rendering, RenderObject, TexturedPlane
-from cornet.synth.random_parts import random_part_id
+from cornet.synth.moulded_parts import upright_rotation
+from cornet.synth.random_parts import PART_FAMILIES, is_random_part, random_part_id
 from cornet.synth.textures import random_texture
 
 # T-LESS Primesense test images: 720×540, fx ≈ 1076, fy ≈ 1074.
@@ -54,6 +55,7 @@ class SceneSettings:
     # how many different ones, and the share of the labelled instances they make up.
     random_parts: int = 0
     random_part_share: float = 0.5
+    random_part_family: str = "machined"  # one of cornet.synth.random_parts.PART_FAMILIES
 
     def __post_init__(self) -> None:
         if self.occlusion not in OCCLUSION_LEVELS:
@@ -62,6 +64,11 @@ class SceneSettings:
             raise ValueError(
                 f"random_parts (--random-parts) must be ≥ 0 and random_part_share (--random-part-share) in "
                 f"[0, 1]. Got {self.random_parts}, {self.random_part_share}"
+            )
+        if self.random_part_family not in PART_FAMILIES:
+            raise ValueError(
+                f"random_part_family (--random-part-family) must be one of {', '.join(PART_FAMILIES)}. "
+                f"Got {self.random_part_family!r}"
             )
 
 
@@ -125,6 +132,14 @@ def _rest_on_plane(model: CadModel, R: np.ndarray, xy: np.ndarray, lift: float) 
     return np.array([xy[0], xy[1], lift - rotated[:, 2].min()]) - R @ ((lo + hi) / 2)
 
 
+def _placed_rotation(rng: np.random.Generator, obj_id: int, settings: SceneSettings) -> np.ndarray:
+    """A moulded part lies with its opening up, so that the camera sees into it; anything else
+    at any orientation."""
+    if settings.random_part_family == "moulded" and is_random_part(obj_id):
+        return upright_rotation(rng)
+    return random_rotation(rng)
+
+
 def _labelled_id(rng: np.random.Generator, settings: SceneSettings) -> int:
     if settings.random_parts and rng.random() < settings.random_part_share:
         return random_part_id(int(rng.integers(settings.random_parts)))
@@ -162,7 +177,7 @@ def sample_scene(
             xy = rng.uniform(-spread, spread, 2)
             if all(np.linalg.norm(xy - c) > overlap * (radius + r) for c, r in centres):
                 break
-        R = random_rotation(rng)
+        R = _placed_rotation(rng, obj_id, settings)
         lift = rng.uniform(5, 80) if rng.random() < settings.float_probability else 0.0
         t = _rest_on_plane(model, R, xy, lift)
         centres.append((xy, radius))
