@@ -14,16 +14,6 @@ from cornet.synth.random_parts import is_random_part, random_parts
 from cornet.synth.scene import SceneSettings, primitive_library, sample_scene
 
 
-def test_a_moulded_part_is_a_function_of_its_index():
-    again = moulded_part(2)
-    np.testing.assert_array_equal(moulded_part(2).vertices, again.vertices)
-    assert moulded_part(3).vertices.shape != again.vertices.shape or not np.allclose(
-        moulded_part(3).vertices, again.vertices
-    )
-    with pytest.raises(ValueError, match="index"):
-        moulded_part(-1)
-
-
 def test_moulded_parts_are_closed_solids_whose_corners_are_mostly_not_outer():
     by_convex_edges = np.zeros(4, int)
     for index in range(8):

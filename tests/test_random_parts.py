@@ -16,18 +16,20 @@ from cornet.geometry import project
 from cornet.io import InputError
 from cornet.mesh import load_mesh
 from cornet.synth.dataset import SynthJob, synthesize
+from cornet.synth.moulded_parts import moulded_part
 from cornet.synth.random_parts import is_random_part, random_part, random_part_id, random_parts
 from cornet.synth.scene import SceneSettings
 
 
-def test_a_random_part_is_a_function_of_its_index():
-    again = random_part(3)
-    np.testing.assert_array_equal(random_part(3).vertices, again.vertices)
-    assert random_part(4).vertices.shape != again.vertices.shape or not np.allclose(
-        random_part(4).vertices, again.vertices
+@pytest.mark.parametrize("make_part", [random_part, moulded_part], ids=["machined", "moulded"])
+def test_a_random_part_is_a_function_of_its_index(make_part):
+    again = make_part(3)
+    np.testing.assert_array_equal(make_part(3).vertices, again.vertices)
+    assert make_part(4).vertices.shape != again.vertices.shape or not np.allclose(
+        make_part(4).vertices, again.vertices
     )
     with pytest.raises(ValueError, match="index"):
-        random_part(-1)
+        make_part(-1)
 
 
 def test_random_parts_are_closed_solids_with_convex_and_concave_corners():
