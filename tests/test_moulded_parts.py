@@ -24,7 +24,7 @@ def test_moulded_parts_are_closed_solids_whose_corners_are_mostly_not_outer():
         np.testing.assert_allclose((lo + hi) / 2, 0.0, atol=1e-6)
         corners = extract_corners(part)
         by_convex_edges += np.bincount(corners.edge_convex.sum(axis=1), minlength=4)
-    # The machined family's corners are three quarters outer ones; these are under half.
+    # The machined family's corners are 58% outer ones (three quarters of those in view); these, 38%.
     assert by_convex_edges[3] < 0.5 * by_convex_edges.sum(), by_convex_edges
     assert by_convex_edges[0] >= 20 and by_convex_edges[1] >= 20, by_convex_edges
 

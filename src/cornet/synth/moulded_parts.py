@@ -5,8 +5,8 @@ or none (a wall's foot, a pocket's floor; docs/detector_directions.md). The mach
 (:mod:`cornet.synth.random_parts`) holds few of them in view: an inner corner is seen only
 from within the octant that its cut opened. A moulded part is built the other way round, as
 injection-moulded housings are: a floor plate, walls along some of its sides, ribs standing
-on the floor (from wall to wall, or from one wall to a free end) and bosses, so that most of
-its corners are inner ones, and it is placed with its opening towards the sky
+on the floor (from wall to wall, or from one wall to a free end) and bosses, so that half of
+its corners have one convex edge or none, and it is placed with its opening towards the sky
 (:func:`upright_rotation`), where a camera above the table looks into it.
 
 Every part is a pure function of its index and seed, built with manifold3d's exact booleans;
