@@ -12,15 +12,15 @@ index and seed. They are never the test objects: their ids start at
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
 from manifold3d import Manifold
 
 from cornet.mesh import CadModel
+from cornet.synth.moulded_parts import moulded_part
 
 RANDOM_PART_ID_BASE = 1000  # random part k (0-based) has object id RANDOM_PART_ID_BASE + 1 + k
-# "machined": this module's blocks; "moulded": trays with ribs and bosses whose inner corners
-# face the camera (cornet.synth.moulded_parts), placed upright.
-PART_FAMILIES = ("machined", "moulded")
 
 
 def random_part_id(index: int) -> int:
@@ -36,11 +36,8 @@ def random_parts(count: int, family: str = "machined") -> dict[int, CadModel]:
     by object id."""
     if family not in PART_FAMILIES:
         raise ValueError(f"random part family must be one of {', '.join(PART_FAMILIES)}. Got {family!r}")
-    if family == "moulded":
-        from cornet.synth.moulded_parts import moulded_part
-
-        return {random_part_id(k): moulded_part(k) for k in range(count)}
-    return {random_part_id(k): random_part(k) for k in range(count)}
+    make_part = PART_FAMILIES[family]
+    return {random_part_id(k): make_part(k) for k in range(count)}
 
 
 def random_part(index: int, seed: int = 0) -> CadModel:
@@ -135,3 +132,8 @@ def _hole(solid: Manifold, size: np.ndarray, rng: np.random.Generator) -> Manifo
 
 _OPERATIONS = [_notch, _pocket, _boss, _slant, _hole]
 _OPERATION_ODDS = [0.3, 0.2, 0.2, 0.2, 0.1]
+
+
+# Each family's part by index: "machined", this module's blocks; "moulded", trays with ribs and
+# bosses whose inner corners face the camera (cornet.synth.moulded_parts), placed upright.
+PART_FAMILIES: dict[str, Callable[[int], CadModel]] = {"machined": random_part, "moulded": moulded_part}
