@@ -61,7 +61,8 @@ if [[ -d .whl ]] && ! "$python" -c "import trimesh, moderngl" 2> /dev/null; then
 fi
 export PYTHONPATH=src:$site PYTHONUNBUFFERED=1
 cornet=("$python" -m cornet)
-"$python" -c "import torch, cornet; print('torch', torch.__version__, 'cuda', torch.cuda.is_available())"
+"$python" -c "import torch, cornet.synth.dataset; print('torch', torch.__version__, 'cuda', torch.cuda.is_available())" \
+    || { echo "device_train.sh: cornet does not import here; run 'bash scripts/device_train.sh fetch' first and carry .whl and .gl" >&2; exit 2; }
 
 start=$SECONDS
 "${cornet[@]}" synth --out "$work/train" --images "$images" --seed 1 --random-parts 40 \
