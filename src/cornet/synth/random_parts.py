@@ -13,12 +13,14 @@ index and seed. They are never the test objects: their ids start at
 from __future__ import annotations
 
 from collections.abc import Callable
+from dataclasses import dataclass
 
 import numpy as np
 from manifold3d import Manifold
 
+from cornet.geometry import random_rotation
 from cornet.mesh import CadModel
-from cornet.synth.moulded_parts import moulded_part
+from cornet.synth.moulded_parts import moulded_part, upright_rotation
 
 RANDOM_PART_ID_BASE = 1000  # random part k (0-based) has object id RANDOM_PART_ID_BASE + 1 + k
 
@@ -36,7 +38,7 @@ def random_parts(count: int, family: str = "machined") -> dict[int, CadModel]:
     by object id."""
     if family not in PART_FAMILIES:
         raise ValueError(f"random part family must be one of {', '.join(PART_FAMILIES)}. Got {family!r}")
-    make_part = PART_FAMILIES[family]
+    make_part = PART_FAMILIES[family].make_part
     return {random_part_id(k): make_part(k) for k in range(count)}
 
 
@@ -134,6 +136,17 @@ _OPERATIONS = [_notch, _pocket, _boss, _slant, _hole]
 _OPERATION_ODDS = [0.3, 0.2, 0.2, 0.2, 0.1]
 
 
-# Each family's part by index: "machined", this module's blocks; "moulded", trays with ribs and
-# bosses whose inner corners face the camera (cornet.synth.moulded_parts), placed upright.
-PART_FAMILIES: dict[str, Callable[[int], CadModel]] = {"machined": random_part, "moulded": moulded_part}
+@dataclass(frozen=True)
+class PartFamily:
+    """How a family's parts are built (by index) and placed in a scene (a rotation, world frame)."""
+
+    make_part: Callable[[int], CadModel]
+    placed_rotation: Callable[[np.random.Generator], np.ndarray]
+
+
+# "machined", this module's blocks, at any orientation; "moulded", trays with ribs and bosses
+# (cornet.synth.moulded_parts), placed opening up so that the camera sees their inner corners.
+PART_FAMILIES: dict[str, PartFamily] = {
+    "machined": PartFamily(random_part, random_rotation),
+    "moulded": PartFamily(moulded_part, upright_rotation),
+}

@@ -16,7 +16,6 @@ import trimesh
 from cornet.geometry import Camera, Pose, axis_angle_to_matrix, look_at, random_rotation
 from cornet.mesh import CadModel, from_trimesh
 from cornet.render import Light, Material, Renderer, Rendering, RenderObject, TexturedPlane
-from cornet.synth.moulded_parts import upright_rotation
 from cornet.synth.random_parts import PART_FAMILIES, is_random_part, random_part_id
 from cornet.synth.textures import random_texture
 
@@ -133,10 +132,10 @@ def _rest_on_plane(model: CadModel, R: np.ndarray, xy: np.ndarray, lift: float) 
 
 
 def _placed_rotation(rng: np.random.Generator, obj_id: int, settings: SceneSettings) -> np.ndarray:
-    """A moulded part lies with its opening up, so that the camera sees into it; anything else
-    at any orientation."""
-    if settings.random_part_family == "moulded" and is_random_part(obj_id):
-        return upright_rotation(rng)
+    """A random part as its family places it (a moulded one opening up); anything else at any
+    orientation."""
+    if is_random_part(obj_id):
+        return PART_FAMILIES[settings.random_part_family].placed_rotation(rng)
     return random_rotation(rng)
 
 
