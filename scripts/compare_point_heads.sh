@@ -3,8 +3,9 @@
 #
 #     bash scripts/compare_point_heads.sh STEPS_FC STEPS_HEATMAP [RUNS_DIR]
 #
-# Both start from the shipped detector's weights (backbone, RPN, box head; the fc arm also
-# keeps its control-point perceptron, the heatmap arm starts its branch fresh) and train on
+# Both start from the weights of the detector trained on the paper's five objects alone
+# (detector_tless5.pt: backbone, RPN, box head, and the fc arm those of its control-point
+# perceptron that fit; the heatmap arm starts its branch fresh) and train on
 # data/train (today's corner labels) with one torch thread each, at the same time, so each
 # gets one core. Choose the step counts so both take the same time (one CPU-hour each in
 # docs/detector_directions.md). Then each is judged on the breakdown of --eval-only.
@@ -21,7 +22,7 @@ arm() {  # NAME STEPS extra options...
     shift 2
     local resume=()
     [[ -f "$runs/$name/last.pt" ]] && resume=(--resume)
-    "$cornet" train --data data/train --out "$runs/$name" --init src/cornet/assets/detector.pt \
+    "$cornet" train --data data/train --out "$runs/$name" --init src/cornet/assets/detector_tless5.pt \
         --steps "$steps" --crop 384 --threads 1 --workers 0 --warmup-steps 100 --checkpoint-every 100 \
         --val-every 100000 "${resume[@]}" "$@" > "$runs/$name.log" 2>&1
 }

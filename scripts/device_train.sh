@@ -75,7 +75,7 @@ start=$SECONDS
     --workers "$workers" 2>&1 | tr '\r' '\n' | tail -n 2
 echo "data: $((SECONDS - start)) s"
 
-recipe=(--data "$work/train" --init src/cornet/assets/detector.pt --trainable all --point-hypotheses 3
+recipe=(--data "$work/train" --init src/cornet/assets/detector_tless5.pt --trainable all --point-hypotheses 3
         --point-roi-source labels --batch-size "$batch" --crop 384 --lr "$lr" --device "$device"
         --workers "$((workers > 8 ? 8 : workers))")
 # The seconds a step take on this machine, from a short run of the same recipe, size the real one.

@@ -401,6 +401,21 @@ def test_shipped_detector_finds_the_corners_of_a_rendered_box_where_they_are(ren
     assert np.median(distances[found]) < 4.0  # measured: 2.1 px
 
 
+def test_the_paper_protocols_detector_ships_beside_the_default_and_finds_the_same_corners(rendered_box):
+    from cornet.detector.infer import DEFAULT_CHECKPOINT, PAPER_PROTOCOL_CHECKPOINT, Detector
+
+    rgb, _, labels = rendered_box
+    paper, _ = load_model(PAPER_PROTOCOL_CHECKPOINT)
+    default, _ = load_model(DEFAULT_CHECKPOINT)
+    assert paper.state_dict().keys() == default.state_dict().keys()  # the same network, other weights
+    assert not torch.equal(paper.state_dict()["roi_heads.box_predictor.cls_score.weight"],
+                           default.state_dict()["roi_heads.box_predictor.cls_score.weight"])  # fmt: skip
+    truth = labels.points[labels.positive, 0]
+    detections = Detector(PAPER_PROTOCOL_CHECKPOINT).detect(rgb)
+    distances = np.linalg.norm(truth[:, None] - detections.points[None, :, 0], axis=2).min(axis=1)
+    assert (distances < 8.0).sum() >= 3  # measured: 3 of the 4, as the default detector
+
+
 def test_the_point_branch_alone_on_given_boxes_gives_what_detection_gives_on_its_own(rendered_box):
     rgb, detector, labels = rendered_box
     detections = detector.detect(rgb)

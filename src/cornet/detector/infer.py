@@ -13,6 +13,9 @@ from cornet.detector.model import DetectorConfig, decode_points, image_to_tensor
 from cornet.errors import CornetError
 
 DEFAULT_CHECKPOINT = Path(__file__).resolve().parents[1] / "assets" / "detector.pt"
+# The paper's protocol trains on T-LESS 6, 19, 25, 27 and 28 alone; the default detector learnt
+# from generated parts as well, so the protocol's table is reported with this one beside it.
+PAPER_PROTOCOL_CHECKPOINT = DEFAULT_CHECKPOINT.with_name("detector_tless5.pt")
 
 
 @dataclass(frozen=True)
