@@ -397,23 +397,23 @@ def test_shipped_detector_finds_the_corners_of_a_rendered_box_where_they_are(ren
     detections = detector.detect(rgb)
     distances = np.linalg.norm(truth[:, None] - detections.points[None, :, 0], axis=2).min(axis=1)
     found = distances < 8.0
-    assert found.sum() >= 3  # measured: 3 of the 4 above the default score threshold
-    assert np.median(distances[found]) < 4.0  # measured: 2.1 px
+    assert found.sum() >= 3  # measured: 4 of the 4 above the default score threshold
+    assert np.median(distances[found]) < 4.0  # measured: 3.1 px
 
 
 def test_the_paper_protocols_detector_ships_beside_the_default_and_finds_the_same_corners(rendered_box):
-    from cornet.detector.infer import DEFAULT_CHECKPOINT, PAPER_PROTOCOL_CHECKPOINT, Detector
+    from cornet.detector.infer import PAPER_PROTOCOL_CHECKPOINT, Detector
 
-    rgb, _, labels = rendered_box
-    paper, _ = load_model(PAPER_PROTOCOL_CHECKPOINT)
-    default, _ = load_model(DEFAULT_CHECKPOINT)
-    assert paper.state_dict().keys() == default.state_dict().keys()  # the same network, other weights
-    assert not torch.equal(paper.state_dict()["roi_heads.box_predictor.cls_score.weight"],
-                           default.state_dict()["roi_heads.box_predictor.cls_score.weight"])  # fmt: skip
+    rgb, default, labels = rendered_box
+    paper = Detector(PAPER_PROTOCOL_CHECKPOINT)
+    weights, default_weights = paper.model.state_dict(), default.model.state_dict()
+    assert weights.keys() == default_weights.keys()  # the same network, other weights
+    key = "roi_heads.box_predictor.cls_score.weight"
+    assert not torch.equal(weights[key], default_weights[key])
     truth = labels.points[labels.positive, 0]
-    detections = Detector(PAPER_PROTOCOL_CHECKPOINT).detect(rgb)
+    detections = paper.detect(rgb)
     distances = np.linalg.norm(truth[:, None] - detections.points[None, :, 0], axis=2).min(axis=1)
-    assert (distances < 8.0).sum() >= 3  # measured: 3 of the 4, as the default detector
+    assert (distances < 8.0).sum() >= 3  # measured: 3 of the 4 (the default detector: 4)
 
 
 def test_the_point_branch_alone_on_given_boxes_gives_what_detection_gives_on_its_own(rendered_box):
