@@ -388,6 +388,11 @@ def rendered_box():
     return out.rgb, detector, labels
 
 
+def _nearest_apex_px(truth: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """(N,) distance from each labelled apex (N, 2) to the nearest detected apex of ``points`` (D, 7, 2)."""
+    return np.linalg.norm(truth[:, None] - points[None, :, 0], axis=2).min(axis=1)
+
+
 def test_shipped_detector_finds_the_corners_of_a_rendered_box_where_they_are(rendered_box):
     rgb, detector, labels = rendered_box
     truth = labels.points[labels.positive, 0]
@@ -395,7 +400,7 @@ def test_shipped_detector_finds_the_corners_of_a_rendered_box_where_they_are(ren
     # corners where two or three of them meet face the camera; the three on the outline do not.
     assert len(truth) == 4
     detections = detector.detect(rgb)
-    distances = np.linalg.norm(truth[:, None] - detections.points[None, :, 0], axis=2).min(axis=1)
+    distances = _nearest_apex_px(truth, detections.points)
     found = distances < 8.0
     assert found.sum() >= 3  # measured: 4 of the 4 above the default score threshold
     assert np.median(distances[found]) < 4.0  # measured: 3.1 px
@@ -412,7 +417,7 @@ def test_the_paper_protocols_detector_ships_beside_the_default_and_finds_the_sam
     assert not torch.equal(weights[key], default_weights[key])
     truth = labels.points[labels.positive, 0]
     detections = paper.detect(rgb)
-    distances = np.linalg.norm(truth[:, None] - detections.points[None, :, 0], axis=2).min(axis=1)
+    distances = _nearest_apex_px(truth, detections.points)
     assert (distances < 8.0).sum() >= 3  # measured: 3 of the 4 (the default detector: 4)
 
 
