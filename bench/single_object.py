@@ -2,7 +2,7 @@
 
     python bench/single_object.py [--scenes 12] [--first-scene 0] [--checkpoint PT] [--refiner PT]
                                   [--score-threshold 0.3] [--label-orders cyclic|any]
-                                  [--seed-min-convex-edges K]
+                                  [--seed-min-convex-edges K] [--score-exponent G]
 
 For each of the T-LESS objects 7, 8, 20, 26, 29 (never seen in training), renders
 ``--scenes`` scenes with that object alone on a textured plane (no clutter, no occlusion,
@@ -63,12 +63,15 @@ def main() -> None:
     parser.add_argument(
         "--seed-min-convex-edges", type=int, help="PoseSettings.seed_min_convex_edges (default: the search's)"
     )
+    parser.add_argument("--score-exponent", type=float, help="PoseSettings.score_exponent (default: the search's)")
     args = parser.parse_args()
     warnings.simplefilter("ignore", MeshWarning)
     detector = Detector(args.checkpoint, score_threshold=args.score_threshold, refiner=args.refiner)
     settings = replace(PoseSettings.for_detector(detector), label_orders=args.label_orders or detector.label_orders)
     if args.seed_min_convex_edges is not None:
         settings = replace(settings, seed_min_convex_edges=args.seed_min_convex_edges)
+    if args.score_exponent is not None:
+        settings = replace(settings, score_exponent=args.score_exponent)
     print(f"pose search tries the {settings.label_orders} orders")
     print(f"{'object':>6} {'found':>6} {'ceiling':>7} {'corner recall':>13} {'point error px':>14}")
     totals = np.zeros(4)

@@ -335,6 +335,53 @@ def test_support_counts_an_exact_match_fully_and_a_match_at_the_tolerance_not_at
     assert list(matches.inliers(0.3).sum(axis=1)) == [2, 0]
 
 
+def test_a_detection_weighed_less_must_fit_closer_to_count_and_supports_its_pose_less(tless_models):
+    model = tless_models[26]
+    corners = extract_corners(model)
+    rng = np.random.default_rng(9)
+    pose = _random_pose(rng)
+    detected = _visible_detections(model, corners, pose, rng, 2.0, 6, 4.0)
+    hypotheses = Hypotheses(pose.R[None], pose.t[None], np.zeros(1, int), np.zeros(1, int), np.zeros(1, int))
+    model_points = corners.control_points(SPACING)
+    rules = [MatchRule(0.3, 3.0), MatchRule(0.4, 3.0, 0.5)]
+    weights = np.array([1.0, 0.5, 0.25, 1.0, 0.1, 0.8])
+    plain = match_detections(hypotheses, model_points, corners.outward, detected, CAMERA, rules)
+    weighed = match_detections(hypotheses, model_points, corners.outward, detected, CAMERA, rules,
+                               detection_weights=weights)  # fmt: skip
+    for rule, before, after in zip(rules, plain, weighed, strict=True):
+        assert np.all(before.inliers(rule.tolerance))  # the true pose explains every one of them
+        assert np.allclose(after.error, before.error / weights, rtol=1e-6)
+        assert np.array_equal(after.corner, before.corner) and np.array_equal(after.sigma, before.sigma)
+        assert after.support(rule.tolerance)[0] < before.support(rule.tolerance)[0]
+
+
+def test_the_search_weighs_detections_by_their_scores_only_where_told_and_checks_them(tless_models):
+    model = tless_models[20]
+    corners = extract_corners(model)
+    rng = np.random.default_rng(4)
+    pose = _random_pose(rng)
+    image = _scene(model, pose, rng).rgb
+    detected = np.concatenate([_visible_detections(model, corners, pose, rng, 0.5, 8), _outliers(rng, 8)])
+    weighing = PoseSettings(score_exponent=1.0)
+    plain = estimate_poses(model, corners, detected, image, CAMERA)
+    all_sure = estimate_poses(model, corners, detected, image, CAMERA, weighing, detection_scores=np.ones(16))
+    doubted = np.ones(len(detected))
+    doubted[:4] = 0.001  # four of the eight true detections, which the pose explains to a fraction of a pixel
+    unweighed = estimate_poses(model, corners, detected, image, CAMERA, detection_scores=doubted)  # the default: 0
+    weighed = estimate_poses(model, corners, detected, image, CAMERA, weighing, detection_scores=doubted)
+    for other in (all_sure, unweighed):
+        assert [h.pose.matrix().tolist() for h in other] == [h.pose.matrix().tolist() for h in plain]
+    assert plain[0].inliers >= 7
+    assert not set(weighed[0].inlier_detections.tolist()) & {0, 1, 2, 3}
+    assert _add(model, weighed[0].pose, pose) < 0.1 * model.diameter  # the other four still hold the pose
+    with pytest.raises(CornetError, match=r"scores must have shape \(16,\)"):
+        estimate_poses(model, corners, detected, image, CAMERA, weighing, detection_scores=np.ones(3))
+    with pytest.raises(CornetError, match=r"scores must lie in \[0, 1\]"):
+        estimate_poses(model, corners, detected, image, CAMERA, weighing, detection_scores=np.full(16, 2.0))
+    with pytest.raises(CornetError, match="score_exponent"):
+        PoseSettings(score_exponent=-1.0)
+
+
 def test_matching_finds_for_every_pose_and_detection_the_best_corner_a_full_comparison_finds(tless_models):
     model = tless_models[26]
     corners = extract_corners(model)

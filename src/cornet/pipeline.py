@@ -81,7 +81,7 @@ def run_image(
         stages = StageTimes()
         start = time.perf_counter()
         result.poses[target.obj_id] = estimate_poses(
-            target.model, target.corners, chosen.points, image, camera, settings, stages, gradient
+            target.model, target.corners, chosen.points, image, camera, settings, stages, gradient, chosen.scores
         )
         result.pose_seconds[target.obj_id] = time.perf_counter() - start
         result.stages[target.obj_id] = stages

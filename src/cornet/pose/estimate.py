@@ -83,6 +83,13 @@ class PoseSettings:
     # refined clusters find 60% at noise (4, 14) px and 40% at (6, 20), against 54% and 36%
     # with 96 (batched, 256 cost what 96 did one by one).
     max_refined: int = 256
+    # Each detection's matching errors are divided by its detector score to this power
+    # (``ransac.match_detections``): a detection the detector doubts must fit closer, and
+    # supports its pose less. 0: scores ignored. With the shipped detector, 1 found 47.1% of
+    # the 240 scenes of bench/single_object.py against 43.3%, but lost detections in the
+    # cluttered rendered protocol (45.8 and 37.3% detected on its two draws against 48.3
+    # and 43.5%; AR 0.244 and 0.209 against 0.246 and 0.227), where occluded corners score low.
+    score_exponent: float = 0.0
     max_scored: int = 32
     max_scored_single: int = 160
     nms_iou: float = 0.5
@@ -128,6 +135,8 @@ class PoseSettings:
         if not 0 <= self.seed_min_convex_edges <= 3:
             count = self.seed_min_convex_edges
             raise CornetError(f"seed_min_convex_edges: a corner has 0 to 3 convex edges, got {count}")
+        if not self.score_exponent >= 0:
+            raise CornetError(f"score_exponent must be 0 or more, got {self.score_exponent}")
 
     @property
     def orders(self) -> tuple[np.ndarray, ...]:
@@ -191,8 +200,28 @@ def _check_detections(points: np.ndarray) -> np.ndarray:
     return points
 
 
+def _detection_weights(scores: np.ndarray | None, count: int, exponent: float) -> np.ndarray | None:
+    """(D,) weights of the detections from their scores (D,) in [0, 1], or None (all alike)."""
+    if scores is None or exponent == 0:  # unused: scores of another range are no error then
+        return None
+    scores = np.asarray(scores, dtype=np.float64)
+    if scores.shape != (count,):
+        raise CornetError(f"detection scores must have shape ({count},), one per detection. Got {scores.shape}")
+    if not np.all((scores >= 0) & (scores <= 1)):
+        raise CornetError(f"detection scores must lie in [0, 1] to weigh the detections (score_exponent {exponent})")
+    # A score of 0 would make every error infinite: such a detection still counts, barely.
+    return np.maximum(scores, 1e-3) ** exponent
+
+
 def _refine_hypotheses(
-    hypotheses: Hypotheses, rule: MatchRule, settings: PoseSettings, model_points, corners: Corners, detected, camera
+    hypotheses: Hypotheses,
+    rule: MatchRule,
+    settings: PoseSettings,
+    model_points,
+    corners: Corners,
+    detected,
+    camera,
+    detection_weights: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Levenberg–Marquardt on the inliers of each hypothesis, coarse to fine: a pose from one
     corner is rough, so its first matches are sought further away; each round tightens the
@@ -211,8 +240,9 @@ def _refine_hypotheses(
         current = Hypotheses(R[active], t[active], hypotheses.corner[active], hypotheses.detection[active],
                              hypotheses.sigma[active])  # fmt: skip
         (found,) = match_detections(
-            current, model_points, corners.outward, detected, camera, [rule.with_tolerance(tolerance)], settings.orders
-        )
+            current, model_points, corners.outward, detected, camera, [rule.with_tolerance(tolerance)], settings.orders,
+            detection_weights,
+        )  # fmt: skip
         inliers = found.inliers(tolerance)
         keep = inliers.any(axis=1)
         active, inliers = active[keep], inliers[keep]
@@ -300,6 +330,7 @@ def estimate_poses(
     settings: PoseSettings = PoseSettings(),
     times: StageTimes | None = None,
     image_gradient: np.ndarray | None = None,
+    detection_scores: np.ndarray | None = None,
 ) -> list[PoseHypothesis]:
     """Poses of ``model`` in ``image``, best first.
 
@@ -313,6 +344,8 @@ def estimate_poses(
         times: filled with the seconds spent in each stage, if given.
         image_gradient: ``cornet.pose.score.image_gradients(image)``, when several objects
             are searched in one image (computed here otherwise).
+        detection_scores: (D,) the detector's scores in [0, 1], weighing each detection by
+            ``settings.score_exponent``; None: all alike.
     """
     if len(corners) == 0:
         raise CornetError(
@@ -321,6 +354,7 @@ def estimate_poses(
         )
     camera.check_image(image)
     detected = _check_detections(detected_points)
+    detection_weights = _detection_weights(detection_scores, len(detected), settings.score_exponent)
     times = times if times is not None else StageTimes()
     if len(detected) == 0:
         return []
@@ -339,7 +373,8 @@ def estimate_poses(
     start = time.perf_counter()
     rules = settings.match_rules()
     pools = []
-    all_matches = match_detections(hypotheses, model_points, corners.outward, detected, camera, rules, settings.orders)
+    all_matches = match_detections(hypotheses, model_points, corners.outward, detected, camera, rules, settings.orders,
+                                   detection_weights)  # fmt: skip
     for rule, matches in zip(rules, all_matches, strict=True):
         inliers = matches.inliers(rule.tolerance)
         counts = inliers.sum(axis=1)
@@ -367,7 +402,7 @@ def estimate_poses(
             max(1, settings.max_refined // len(rules)),
         )
         R, t = _refine_hypotheses(hypotheses.take(keep[clusters]), rule, settings, model_points, corners, detected,
-                                  camera)  # fmt: skip
+                                  camera, detection_weights)  # fmt: skip
         return keep[clusters], R, t
 
     rotations, translations, sources = [], [], []
@@ -381,7 +416,8 @@ def estimate_poses(
     refined = Hypotheses(np.concatenate(rotations), np.concatenate(translations), refined.corner, refined.detection,
                          refined.sigma)  # fmt: skip
     final_rule = rules[-1]
-    rule_matches = match_detections(refined, model_points, corners.outward, detected, camera, rules, settings.orders)
+    rule_matches = match_detections(refined, model_points, corners.outward, detected, camera, rules, settings.orders,
+                                    detection_weights)  # fmt: skip
     refined_matches = rule_matches[-1]
     refined_inliers = refined_matches.inliers(final_rule.tolerance)
     refined_counts = refined_inliers.sum(axis=1)

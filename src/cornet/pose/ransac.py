@@ -169,10 +169,13 @@ def match_detections(
     camera: Camera,
     rules: list[MatchRule],
     orders: tuple[np.ndarray, ...] = PERMUTATIONS,
+    detection_weights: np.ndarray | None = None,
 ) -> list[Matches]:
     """Reproject every CAD corner under every hypothesis and match it to the detections, by
     each rule (one projection shared by all). Pairs whose apexes are further apart than a
-    rule's reach are not compared.
+    rule's reach are not compared. A detection's errors are divided by its weight, where
+    given: a detection weighed 0.5 must fit twice as closely to count as an inlier, and
+    supports its pose less.
 
     Args:
         model_points: (C, 7, 3) CAD control points.
@@ -180,6 +183,7 @@ def match_detections(
             facing away from the camera under a pose cannot match.
         detected: (D, 7, 2).
         orders: the relabellings of a detection tried.
+        detection_weights: (D,) in (0, 1], or None (all 1).
 
     Returns:
         one :class:`Matches` per rule.
@@ -199,6 +203,9 @@ def match_detections(
 
     threads = get_threads()
     thread_map(match, split(H, threads * -(-H // (_CHUNK * threads))))  # chunks of at most _CHUNK, evenly
+    if detection_weights is not None:
+        for matches in outputs:
+            matches.error[:] /= np.asarray(detection_weights, matches.error.dtype)[None, :]
     return outputs
 
 
