@@ -355,13 +355,20 @@ def test_a_detection_weighed_less_must_fit_closer_to_count_and_supports_its_pose
         assert after.support(rule.tolerance)[0] < before.support(rule.tolerance)[0]
 
 
-def test_the_search_weighs_detections_by_their_scores_only_where_told_and_checks_them(tless_models):
+def _eight_precise_corners_among_eight_outliers(tless_models):
+    """T-LESS 20 at a random pose on a textured plane: (model, corners, pose, image, detections
+    (16, 7, 2)), the first eight of them its corners to 0.5 px, the others outliers."""
     model = tless_models[20]
     corners = extract_corners(model)
     rng = np.random.default_rng(4)
     pose = _random_pose(rng)
     image = _scene(model, pose, rng).rgb
     detected = np.concatenate([_visible_detections(model, corners, pose, rng, 0.5, 8), _outliers(rng, 8)])
+    return model, corners, pose, image, detected
+
+
+def test_the_search_weighs_detections_by_their_scores_only_where_told_and_checks_them(tless_models):
+    model, corners, pose, image, detected = _eight_precise_corners_among_eight_outliers(tless_models)
     weighing = PoseSettings(score_exponent=1.0)
     plain = estimate_poses(model, corners, detected, image, CAMERA)
     all_sure = estimate_poses(model, corners, detected, image, CAMERA, weighing, detection_scores=np.ones(16))
@@ -459,12 +466,7 @@ def test_the_corner_cost_grows_with_the_distance_of_the_apexes_and_counts_each_d
 
 
 def test_same_input_same_output(tless_models):
-    model = tless_models[20]
-    corners = extract_corners(model)
-    rng = np.random.default_rng(4)
-    pose = _random_pose(rng)
-    image = _scene(model, pose, rng).rgb
-    detected = np.concatenate([_visible_detections(model, corners, pose, rng, 0.5, 8), _outliers(rng, 8)])
+    model, corners, _, image, detected = _eight_precise_corners_among_eight_outliers(tless_models)
     first = estimate_poses(model, corners, detected, image, CAMERA)
     second = estimate_poses(model, corners, detected, image, CAMERA)
     assert len(first) == len(second)
