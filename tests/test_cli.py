@@ -141,9 +141,9 @@ def test_eval_help_shows_percent_signs_once(capsys):
 
 
 def _estimate_args(**options) -> argparse.Namespace:
-    return argparse.Namespace(
-        **{"detections": "detections.json", "corner_noise": None, "max_poses": 5, "refine_top": None, **options}
-    )
+    defaults = {"detections": "detections.json", "corner_noise": None, "max_poses": 5, "refine_top": None,
+                "score_exponent": None}  # fmt: skip
+    return argparse.Namespace(**{**defaults, **options})
 
 
 def test_the_corners_noise_of_estimate_comes_from_the_option_then_the_detections_file_then_the_default():
@@ -167,6 +167,17 @@ def test_estimate_refines_as_many_poses_against_the_image_as_told_and_refuses_a_
     assert estimate_settings(_estimate_args(refine_top=3), {}, None).image_refine_top == 3
     with pytest.raises(CornetError, match=r"--refine-top.*-1"):
         estimate_settings(_estimate_args(refine_top=-1), {}, None)
+
+
+def test_estimate_weighs_the_detections_by_their_scores_only_when_told_and_refuses_a_negative_exponent():
+    from cornet.cli import estimate_settings
+
+    assert estimate_settings(_estimate_args(), {}, None).score_exponent == 0.0
+    parsed = build_parser().parse_args(["estimate", "--model", "m.ply", "--image", "i.png", "--camera", "c.json",
+                                        "--score-exponent", "1"])  # fmt: skip
+    assert estimate_settings(parsed, {}, None).score_exponent == 1.0
+    with pytest.raises(CornetError, match=r"--score-exponent.*-0.5"):
+        estimate_settings(_estimate_args(score_exponent=-0.5), {}, None)
 
 
 @pytest.mark.parametrize("noise", [[-1.0, 2.0], [1.0], "3.5 9.7", [1.0, float("inf")]])

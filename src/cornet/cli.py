@@ -699,6 +699,14 @@ def _add_estimate(sub) -> None:
         help="best-ranked poses refined against the image's edges (default: 12; 3 is about twice as fast and "
         "finds fewer, 0 none)",
     )
+    p.add_argument(
+        "--score-exponent",
+        type=float,
+        metavar="G",
+        help="weigh each detection by its score ** G: a detection the detector doubts must fit closer (default: "
+        "0, scores ignored; 1 found 47%% of an unseen object alone in a clean scene against 43%%, and fewer "
+        "objects in clutter)",
+    )
     p.add_argument("--scale", type=float, help="factor from the model file's unit to mm")
     p.add_argument("--device", default="cpu", help="cpu or cuda (default: %(default)s)")
     _add_runtime(p)
@@ -721,7 +729,7 @@ def _corner_noise(values, where: str) -> tuple[float, float]:
 def estimate_settings(args, detections_file: dict | None, detector) -> PoseSettings:
     """The pose search's settings for ``cornet estimate``: the detector's (or the detections
     file's) spacing and label orders, its corners' noise (``--corner-noise`` first, then the
-    file's ``corner_noise_px``), ``--max-poses``, ``--refine-top``."""
+    file's ``corner_noise_px``), ``--max-poses``, ``--refine-top``, ``--score-exponent``."""
     from dataclasses import replace
 
     from cornet.corners import LABEL_ORDERS
@@ -746,6 +754,10 @@ def estimate_settings(args, detections_file: dict | None, detector) -> PoseSetti
         if args.refine_top < 0:
             raise CornetError(f"--refine-top: a count of poses cannot be negative, got {args.refine_top}")
         settings = replace(settings, image_refine_top=args.refine_top)
+    if args.score_exponent is not None:
+        if not args.score_exponent >= 0:
+            raise CornetError(f"--score-exponent: must be 0 or more, got {args.score_exponent}")
+        settings = replace(settings, score_exponent=args.score_exponent)
     return replace(settings, max_results=args.max_poses)
 
 
