@@ -755,9 +755,10 @@ def estimate_settings(args, detections_file: dict | None, detector) -> PoseSetti
             raise CornetError(f"--refine-top: a count of poses cannot be negative, got {args.refine_top}")
         settings = replace(settings, image_refine_top=args.refine_top)
     if args.score_exponent is not None:
-        if not args.score_exponent >= 0:
-            raise CornetError(f"--score-exponent: must be 0 or more, got {args.score_exponent}")
-        settings = replace(settings, score_exponent=args.score_exponent)
+        try:
+            settings = replace(settings, score_exponent=args.score_exponent)
+        except CornetError as error:  # PoseSettings checks it; the message names the option
+            raise CornetError(f"--score-exponent: {error}") from None
     return replace(settings, max_results=args.max_poses)
 
 
