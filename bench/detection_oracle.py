@@ -18,8 +18,9 @@ Prints the share found (best-ranked pose within 10% of the diameter, ADD up to t
 symmetries) per object and variant, then what the false detections are (``FALSE_KINDS``,
 the first that holds): a second detection of a labelled positive; near a corner in view,
 facing and unoccluded but too little of it visible to be labelled, another object
-covering it (``near a faint corner``); near a hidden corner (occluded or turned away); elsewhere on the object's
-visible silhouette; off it. "Near" is within 8 px of the apex, as for the true ones.
+covering it (``near a faint corner``); near a hidden corner (occluded or turned away);
+elsewhere on the object's visible silhouette; off it. "Near" is within 8 px of the apex,
+as for the true ones.
 """
 
 from __future__ import annotations
