@@ -142,7 +142,7 @@ def test_eval_help_shows_percent_signs_once(capsys):
 
 def _estimate_args(**options) -> argparse.Namespace:
     defaults = {"detections": "detections.json", "corner_noise": None, "max_poses": 5, "refine_top": None,
-                "score_exponent": None}  # fmt: skip
+                "score_exponent": None, "fast": False}  # fmt: skip
     return argparse.Namespace(**{**defaults, **options})
 
 
@@ -167,6 +167,18 @@ def test_estimate_refines_as_many_poses_against_the_image_as_told_and_refuses_a_
     assert estimate_settings(_estimate_args(refine_top=3), {}, None).image_refine_top == 3
     with pytest.raises(CornetError, match=r"--refine-top.*-1"):
         estimate_settings(_estimate_args(refine_top=-1), {}, None)
+
+
+def test_estimate_fast_takes_the_smaller_budgets_and_a_refine_top_beside_it_still_counts():
+    from cornet.cli import estimate_settings
+    from cornet.pose import PoseSettings
+
+    fast = estimate_settings(_estimate_args(fast=True), {}, None)
+    default = PoseSettings()
+    assert (fast.max_refined, fast.max_scored, fast.image_refine_top) == (256, 32, 12)
+    assert (default.max_refined, default.max_scored, default.image_refine_top) == (512, 256, 36)
+    assert fast.spacing == default.spacing and fast.refine_schedule == default.refine_schedule
+    assert estimate_settings(_estimate_args(fast=True, refine_top=3), {}, None).image_refine_top == 3
 
 
 def test_estimate_weighs_the_detections_by_their_scores_only_when_told_and_refuses_a_negative_exponent():

@@ -696,8 +696,14 @@ def _add_estimate(sub) -> None:
         "--refine-top",
         type=int,
         metavar="N",
-        help="best-ranked poses refined against the image's edges (default: 12; 3 is about twice as fast and "
-        "finds fewer, 0 none)",
+        help="best-ranked poses refined against the image's edges (default: 36, PoseSettings.image_refine_top; "
+        "fewer are faster and find fewer, 0 none)",
+    )
+    p.add_argument(
+        "--fast",
+        action="store_true",
+        help="the search's smaller budgets (PoseSettings.fast: 12 poses refined against the image, 32 scored, "
+        "256 clusters refined): about 2.5 times faster, finds fewer among false detections",
     )
     p.add_argument(
         "--score-exponent",
@@ -729,7 +735,7 @@ def _corner_noise(values, where: str) -> tuple[float, float]:
 def estimate_settings(args, detections_file: dict | None, detector) -> PoseSettings:
     """The pose search's settings for ``cornet estimate``: the detector's (or the detections
     file's) spacing and label orders, its corners' noise (``--corner-noise`` first, then the
-    file's ``corner_noise_px``), ``--max-poses``, ``--refine-top``, ``--score-exponent``."""
+    file's ``corner_noise_px``), ``--max-poses``, ``--fast`` then ``--refine-top``, ``--score-exponent``."""
     from dataclasses import replace
 
     from cornet.corners import LABEL_ORDERS
@@ -750,6 +756,8 @@ def estimate_settings(args, detections_file: dict | None, detector) -> PoseSetti
         noise = _corner_noise(args.corner_noise, "--corner-noise")
     if noise is not None:
         settings = replace(settings, image_refine=replace(settings.image_refine, corner_noise_px=noise))
+    if args.fast:
+        settings = settings.fast()
     if args.refine_top is not None:
         if args.refine_top < 0:
             raise CornetError(f"--refine-top: a count of poses cannot be negative, got {args.refine_top}")

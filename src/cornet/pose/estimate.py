@@ -79,10 +79,16 @@ class PoseSettings:
     cluster_angle_deg: float = 10.0
     cluster_distance: float = 0.05  # × diameter
     max_clustered: int = 3000
-    # With simulated detections (bench/pose_noise.py, 3 noise levels, 50 scenes each) 256
-    # refined clusters find 60% at noise (4, 14) px and 40% at (6, 20), against 54% and 36%
-    # with 96 (batched, 256 cost what 96 did one by one).
-    max_refined: int = 256
+    # The search's three budgets: clusters refined (max_refined), poses scored against the
+    # image (max_scored), poses refined against it (image_refine_top). Among the shipped
+    # detector's false detections a wrong pose collects more chance inliers than the true
+    # one: on the first 120 scenes of bench/single_object.py a pose within 10% of the
+    # diameter was made in 19 of the 72 missed scenes but ranked 33rd to 298th by its
+    # inliers, past the 32 scored, and in 16 more the close hypotheses ranked 250th to
+    # 2500th of a pool, past the 128 clusters each pool refined. (512, 256, 36) find 54%
+    # of those scenes against 40% with (256, 32, 12), and the rendered protocol 0.315 AR
+    # against 0.246, at about twice the search's time (docs/protocol_history.md).
+    max_refined: int = 512
     # Each detection's matching errors are divided by its detector score to this power
     # (``ransac.match_detections``): a detection the detector doubts must fit closer, and
     # supports its pose less. 0: scores ignored. With the shipped detector, 1 found 47.1% of
@@ -90,8 +96,7 @@ class PoseSettings:
     # cluttered rendered protocol (45.8 and 37.3% detected on its two draws against 48.3
     # and 43.5%; AR 0.244 and 0.209 against 0.246 and 0.227), where occluded corners score low.
     score_exponent: float = 0.0
-    max_scored: int = 32
-    max_scored_single: int = 160
+    max_scored: int = 256
     nms_iou: float = 0.5
     # Poses of one instance (renderings overlapping by more than nms_iou) whose ranking is
     # within this of the best one's are more than the image can tell apart (refined against
@@ -110,7 +115,8 @@ class PoseSettings:
     # scene, the shipped detector), 181 of 470 instances had a scored pose within 10% of the
     # diameter, ranked anywhere from 1st to 29th of 32; refining the best 3 / 6 / 12 / all 32
     # left 96 / 100 / 112 / 118 instances within 10%, at 1.25 / 1.38 / 1.71 / 3.0 s a search.
-    image_refine_top: int = 12
+    # With 256 scored, 36 (see max_refined).
+    image_refine_top: int = 36
     # The best results (after the suppression) are refined against the image again from their
     # depth times each of these factors, and the best-scoring restart kept where the corners
     # allow it (cornet.pose.depth_restart): the shipped detector's arms come out short, so its
@@ -141,6 +147,12 @@ class PoseSettings:
     @property
     def orders(self) -> tuple[np.ndarray, ...]:
         return LABEL_ORDERS[self.label_orders]
+
+    def fast(self) -> PoseSettings:
+        """These settings with the budgets before 2026-12-20 (256 clusters refined, 32 poses
+        scored, 12 refined against the image): about 2.5 times faster (bench/pose.py), and
+        finds fewer among false detections (bench/single_object.py 43% against 54%)."""
+        return replace(self, max_refined=256, max_scored=32, image_refine_top=12)
 
     @staticmethod
     def for_detector(detector) -> PoseSettings:
@@ -440,9 +452,7 @@ def estimate_poses(
         cluster_poses(refined.R[candidates], refined.t[candidates], -rank.min(axis=0).astype(float),
                       np.radians(settings.cluster_angle_deg), settings.cluster_distance * diameter)
     ]  # fmt: skip
-    # With one inlier at most, nothing but the image can tell the poses apart: score more.
-    budget = settings.max_scored if refined_counts.max(initial=0) > 1 else settings.max_scored_single
-    candidates = candidates[:budget]
+    candidates = candidates[: settings.max_scored]
     times.refinement += time.perf_counter() - start
     times.counts["clusters"] = len(refined)
     times.counts["scored"] = len(candidates)
