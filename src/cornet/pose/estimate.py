@@ -84,10 +84,10 @@ class PoseSettings:
     # detector's false detections a wrong pose collects more chance inliers than the true
     # one: on the first 120 scenes of bench/single_object.py a pose within 10% of the
     # diameter was made in 19 of the 72 missed scenes but ranked 33rd to 298th by its
-    # inliers, past the 32 scored, and in 16 more the close hypotheses ranked 250th to
-    # 2500th of a pool, past the 128 clusters each pool refined. (512, 256, 36) find 54%
-    # of those scenes against 40% with (256, 32, 12), and the rendered protocol 0.315 AR
-    # against 0.246, at about twice the search's time (docs/protocol_history.md).
+    # inliers, past the 32 scored, and in 15 more the close hypotheses ranked up to 2500th
+    # of a pool, past the 128 clusters each pool refined. (512, 256, 36) find 54% of those
+    # scenes against 40% with (256, 32, 12, ``fast()``), and the rendered protocol 0.315 AR
+    # against 0.246, at 2.5 times the search's time (bench/pose.py; docs/protocol_history.md).
     max_refined: int = 512
     # Each detection's matching errors are divided by its detector score to this power
     # (``ransac.match_detections``): a detection the detector doubts must fit closer, and
