@@ -3,6 +3,7 @@
     python bench/single_object.py [--scenes 12] [--first-scene 0] [--checkpoint PT] [--refiner PT]
                                   [--score-threshold 0.3] [--label-orders cyclic|any]
                                   [--seed-min-convex-edges K] [--score-exponent G]
+                                  [--separation-exponent E]
 
 For each of the T-LESS objects 7, 8, 20, 26, 29 (never seen in training), renders
 ``--scenes`` scenes with that object alone on a textured plane (no clutter, no occlusion,
@@ -64,6 +65,9 @@ def main() -> None:
         "--seed-min-convex-edges", type=int, help="PoseSettings.seed_min_convex_edges (default: the search's)"
     )
     parser.add_argument("--score-exponent", type=float, help="PoseSettings.score_exponent (default: the search's)")
+    parser.add_argument(
+        "--separation-exponent", type=float, help="PoseSettings.separation_exponent (default: the search's)"
+    )
     args = parser.parse_args()
     warnings.simplefilter("ignore", MeshWarning)
     detector = Detector(args.checkpoint, score_threshold=args.score_threshold, refiner=args.refiner)
@@ -72,6 +76,8 @@ def main() -> None:
         settings = replace(settings, seed_min_convex_edges=args.seed_min_convex_edges)
     if args.score_exponent is not None:
         settings = replace(settings, score_exponent=args.score_exponent)
+    if args.separation_exponent is not None:
+        settings = replace(settings, separation_exponent=args.separation_exponent)
     print(f"pose search tries the {settings.label_orders} orders")
     print(f"{'object':>6} {'found':>6} {'ceiling':>7} {'corner recall':>13} {'point error px':>14}")
     totals = np.zeros(4)

@@ -535,3 +535,28 @@ def test_one_thread_and_two_find_the_same_poses_to_the_last_digit(tless_models):
     for a, b in zip(one, two, strict=True):
         assert np.array_equal(a.pose.matrix(), b.pose.matrix()) and a.score == b.score
         assert np.array_equal(a.inlier_detections, b.inlier_detections)
+
+
+def test_a_wrong_pose_explaining_more_corners_loses_to_the_true_one_once_the_colours_count(tless_models):
+    # Six precise corners of a pose 25° and some 15% of the diameter off, two of the true one:
+    # the wrong pose's outline crosses the object and the plane's texture, and its gradient
+    # score discounted by the share of corners it explains beats the true pose's; its
+    # silhouette separates the colours far worse.
+    model = tless_models[26]
+    corners = extract_corners(model)
+    rng = np.random.default_rng(2)
+    pose = _random_pose(rng)
+    image = _scene(model, pose, rng).rgb
+    wrong = Pose(
+        axis_angle_to_matrix(rng.normal(size=3), np.radians(25)) @ pose.R,
+        pose.t + np.r_[rng.normal(0, 0.15 * model.diameter, 2), 0],
+    )
+    true_corners = _visible_detections(model, corners, pose, rng, 1.0, 2)
+    detected = rng.permutation(np.concatenate([true_corners, _visible_detections(model, corners, wrong, rng, 1.0, 6)]))
+    errors = {}
+    for exponent in (0.0, 1.0):
+        settings = PoseSettings(spacing=SPACING, separation_exponent=exponent)
+        best = estimate_poses(model, corners, detected, image, CAMERA, settings)[0]
+        errors[exponent] = _add(model, best.pose, pose) / model.diameter
+        assert 0 <= best.separation <= 1
+    assert errors[1.0] < 0.05 and errors[0.0] > 0.3

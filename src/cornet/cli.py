@@ -805,6 +805,7 @@ def _run_estimate(args) -> int:
                     "R": p.pose.R.ravel().round(8).tolist(),
                     "t": p.pose.t.round(4).tolist(),
                     "score": round(p.score, 5),
+                    "separation": round(p.separation, 5),
                     "confidence": round(p.confidence, 5),
                     "inliers": p.inliers,
                 }

@@ -14,11 +14,14 @@
    again by the last rule;
 4. poses behind the camera or projecting outside the image are dropped, and refined poses
    that coincide are clustered again into one;
-5. the best ``max_scored`` by inliers are rendered and scored against the image gradients;
-6. the ``image_refine_top`` best distinct ones are refined against the image's edges
+5. the best ``max_scored`` by inliers are rendered and scored against the image gradients
+   and by how well their silhouettes separate the image's colours;
+6. the ``image_refine_top`` best distinct ones (by score × sqrt(inliers / most inliers)) are
+   refined against the image's edges
    (``cornet.pose.image_refine``), each kept where the image agrees better and its corners
    do not object;
-7. they are ranked by score × sqrt(inliers / most inliers), and non-maximum suppression
+7. they are ranked by score × sqrt(inliers / most inliers) × the colour separation of their
+   silhouettes (``cornet.pose.separation``), and non-maximum suppression
    between poses whose renderings overlap (IoU > ``nms_iou``) keeps several instances of
    the object, each once: of an instance's poses ranked within ``tie_margin`` of its best,
    the one whose projected apexes explain the detected ones best;
@@ -52,6 +55,7 @@ from cornet.pose.ransac import (
     refine_poses,
 )
 from cornet.pose.score import image_gradients, masks_in_image, score_poses
+from cornet.pose.separation import separations
 from cornet.threads import run_beside, thread_map
 
 
@@ -97,6 +101,13 @@ class PoseSettings:
     # and 43.5%; AR 0.244 and 0.209 against 0.246 and 0.227), where occluded corners score low.
     score_exponent: float = 0.0
     max_scored: int = 256
+    # The ranking is multiplied by the colour separation of each pose's silhouette to this
+    # power (cornet.pose.separation; 0: not at all). Among the shipped detector's false
+    # detections, wrong poses whose outlines cross the object find its edges and the plane's
+    # texture as well as the true pose finds the object's: on the first 120 scenes of
+    # bench/single_object.py the separation of the scored poses within 10% of the diameter
+    # had a median of 0.83, that of the poses over 30% off 0.02.
+    separation_exponent: float = 1.0
     nms_iou: float = 0.5
     # Poses of one instance (renderings overlapping by more than nms_iou) whose ranking is
     # within this of the best one's are more than the image can tell apart (refined against
@@ -143,6 +154,8 @@ class PoseSettings:
             raise CornetError(f"seed_min_convex_edges: a corner has 0 to 3 convex edges, got {count}")
         if not self.score_exponent >= 0:
             raise CornetError(f"score_exponent must be 0 or more, got {self.score_exponent}")
+        if not self.separation_exponent >= 0:
+            raise CornetError(f"separation_exponent must be 0 or more, got {self.separation_exponent}")
 
     @property
     def orders(self) -> tuple[np.ndarray, ...]:
@@ -174,13 +187,17 @@ class PoseHypothesis:
     Attributes:
         pose: model to camera.
         score: gradient agreement in [0, 1] (see ``cornet.pose.score``).
-        confidence: what results are ranked by: score × sqrt(inliers / most inliers).
+        separation: how well the silhouette separates the image's colours, in [0, 1]
+            (``cornet.pose.separation``).
+        confidence: what results are ranked by: score × sqrt(inliers / most inliers) ×
+            separation ** ``PoseSettings.separation_exponent``.
         inliers: number of detections explained by the pose.
         inlier_detections: their indices; corners: the matched CAD corner of each.
     """
 
     pose: Pose
     score: float
+    separation: float
     confidence: float
     inliers: int
     inlier_detections: np.ndarray
@@ -471,6 +488,14 @@ def estimate_poses(
     # image barely differs.
     shares = support[:, candidates] / np.maximum(support[:, candidates].max(axis=1, keepdims=True), 1e-12)
     discount = np.sqrt(shares.max(axis=0))
+    separation = separations(image, masks, windows, settings.score_crop)
+
+    def ranked() -> np.ndarray:
+        return scores * discount * separation**settings.separation_exponent
+
+    # The separation peaks sharply at the outline: a pose 10% of the diameter off, which the
+    # image's refinement brings home, separates hardly better than a wrong one. So the poses
+    # refined against the image are chosen without it, and the results ranked with it.
     ranking = scores * discount
     times.scoring += time.perf_counter() - start
 
@@ -496,7 +521,9 @@ def estimate_poses(
         if replaced.any():  # their silhouettes, for the suppression below
             kept = np.flatnonzero(replaced)
             full_masks[top[kept]] = masks_in_image(refined_masks[kept], refined_windows.take(kept), camera)
-        ranking = scores * discount
+            separation[top[kept]] = separations(image, refined_masks[kept], refined_windows.take(kept),
+                                                settings.score_crop)  # fmt: skip
+    ranking = ranked()
     times.image_refinement += time.perf_counter() - start
 
     start = time.perf_counter()
@@ -513,7 +540,7 @@ def estimate_poses(
     start = time.perf_counter()
     restarted = chosen[: settings.depth_restart_top]
     if restarted and settings.depth_restarts:
-        moved_poses, scores[restarted], _ = restart_in_depth(
+        moved_poses, scores[restarted], moved = restart_in_depth(
             model, [poses[k] for k in restarted], scores[restarted], image, gradient, camera,
             settings.depth_restarts, settings.image_refine, settings.score_crop, settings.orientation_score,
             [evidence_of(k) for k in restarted], scoring_model, settings.tie_margin or 0.0,
@@ -521,7 +548,14 @@ def estimate_poses(
         )  # fmt: skip
         for k, pose in zip(restarted, moved_poses, strict=True):
             poses[k] = pose
-        ranking = scores * discount
+        if moved.any():
+            again = [k for k, m in zip(restarted, moved, strict=True) if m]
+            _, moved_masks, moved_windows = score_poses(
+                scoring_model, [poses[k] for k in again], image, camera, settings.score_crop,
+                settings.orientation_score, gradient,
+            )  # fmt: skip
+            separation[again] = separations(image, moved_masks, moved_windows, settings.score_crop)
+        ranking = ranked()
         chosen = sorted(chosen, key=lambda k: -ranking[k])
     times.depth_restart += time.perf_counter() - start
 
@@ -533,6 +567,7 @@ def estimate_poses(
             PoseHypothesis(
                 poses[k],
                 float(scores[k]),
+                float(separation[k]),
                 float(ranking[k]),
                 len(members),
                 members,

@@ -317,6 +317,7 @@ def search_edges(
 
 
 _COLOUR_BINS = 8  # per RGB channel: a few thousand samples per round fill 512 bins
+COLOUR_BIN_COUNT = _COLOUR_BINS**3  # the bins of colour_bins
 _CONTRAST_PX = 6  # how far either side of a split its colours are compared
 # Object probabilities within this of 0.5 count as 0.5. Without it (or at 0.15) the outline of
 # a grey part on a background with grey patches was placed on the patches' edges, 2.5 mm off in
@@ -368,7 +369,7 @@ def search_outline_by_colour(
     seen = in_image
     if thickness is not None:  # beyond its far side, a thin part's line is background again
         seen = seen & (steps[None] <= thickness[:, None])
-    size = _COLOUR_BINS**3
+    size = COLOUR_BIN_COUNT
     groups = np.zeros(len(image_points), int) if groups is None else np.asarray(groups)
     count = int(groups.max(initial=0)) + 1
     bins = colour_bins(colours) + size * groups[:, None]  # (N, S), each group's bins apart
