@@ -539,6 +539,11 @@ def estimate_poses(
 
     start = time.perf_counter()
     restarted = chosen[: settings.depth_restart_top]
+    if restarted and settings.depth_restarts and settings.separation_exponent:
+        # A pose too far in depth, which the restarts bring home, separates the colours poorly
+        # and may rank below a wrong one: the best ranked without the separation restart too.
+        plain = _one_per_instance(scores * discount, full_masks, settings, fit)[: settings.depth_restart_top]
+        restarted += [k for k in plain if k not in restarted]
     if restarted and settings.depth_restarts:
         moved_poses, scores[restarted], moved = restart_in_depth(
             model, [poses[k] for k in restarted], scores[restarted], image, gradient, camera,
@@ -555,8 +560,9 @@ def estimate_poses(
                 settings.orientation_score, gradient,
             )  # fmt: skip
             separation[again] = separations(image, moved_masks, moved_windows, settings.score_crop)
+            full_masks[again] = masks_in_image(moved_masks, moved_windows, camera)
         ranking = ranked()
-        chosen = sorted(chosen, key=lambda k: -ranking[k])
+        chosen = _one_per_instance(ranking, full_masks, settings, fit)
     times.depth_restart += time.perf_counter() - start
 
     results = []
