@@ -25,9 +25,10 @@
    between poses whose renderings overlap (IoU > ``nms_iou``) keeps several instances of
    the object, each once: of an instance's poses ranked within ``tie_margin`` of its best,
    the one whose projected apexes explain the detected ones best;
-8. the ``depth_restart_top`` best of these are refined against the image again from nearer
-   along their rays (``depth_restarts``, ``cornet.pose.depth_restart``), each kept where a
-   restart scores better and its corners do not object.
+8. the ``depth_restart_top`` best of these, and as many best ranked without the separation,
+   are refined against the image again from nearer along their rays (``depth_restarts``,
+   ``cornet.pose.depth_restart``), each kept where a restart scores better and its corners do
+   not object; the suppression of step 7 then runs again.
 """
 
 from __future__ import annotations

@@ -7,16 +7,16 @@ h_I, h_O the colour histograms of the image window over each band (``colour_bins
 count added to every bin), each colour c gets the probability p(c) = h_I(c) / (h_I(c) +
 h_O(c)) that it belongs inside, and the separation is
 
-    s = mean_{x ∈ I} p(I(x)) − mean_{x ∈ O} p(I(x))     clipped to [0, 1].
+    s = mean_{x ∈ I} p(c(x)) − mean_{x ∈ O} p(c(x))     clipped to [0, 1],
 
-The histograms are the pose's own, so no colour of the object need be known. At the true
-pose the inner band holds the object's colours alone and the outer band the background's:
-they separate. A wrong pose whose outline crosses the object holds both in both bands: they
-do not. Edges alone tell the two apart less well where the background has texture, since
-a wrong outline finds edges along it too (the gradient score is normalised by the image
-gradients it meets). A part standing before another of its colour separates less at that
-side, so the separation only ever multiplies the gradient score (``PoseSettings
-.separation_exponent``).
+c(x) the colour of pixel x. The histograms are the pose's own, so no colour of the object
+need be known. At the true pose the inner band holds the object's colours alone and the outer
+band the background's: they separate. A wrong pose whose outline crosses the object holds
+both colours in both bands: they do not. Edges alone tell the two apart less well where the
+background has texture, since a wrong outline finds edges along it too (the gradient score is
+normalised by the image gradients it meets). A part standing before another of its colour
+separates less at that side, so the separation only ever multiplies the gradient score
+(``PoseSettings.separation_exponent``).
 """
 
 from __future__ import annotations
