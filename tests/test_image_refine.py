@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from cornet.corners import PERMUTATIONS, extract_corners
+from cornet.errors import CornetError
 from cornet.eval.metrics import add_symmetric
 from cornet.geometry import Camera, Pose, axis_angle_to_matrix, project, random_rotation
 from cornet.pose.image_refine import (
@@ -225,6 +226,25 @@ def test_a_pose_off_by_a_few_degrees_and_millimetres_converges_back(tless_models
         assert _error(model, refined, pose) < 0.03
 
 
+def test_a_pose_one_pass_leaves_short_of_the_edges_is_brought_home_by_the_second(tless_models):
+    # T-LESS 7, 15° and 10% of the diameter off: one pass of the rounds ends 15% off, the
+    # narrow last rounds no longer reaching the edges; the wide rounds of a second pass do.
+    model = tless_models[7]
+    rng = np.random.default_rng(7)
+    pose, image = _scene(model, rng)
+    start = _perturbed(pose, rng, 15.0, 0.1, model.diameter)
+    gradient = image_gradients(image)
+    one_pass = refine_to_image(model, start, gradient, CAMERA, ImageRefineSettings(passes=1), image)
+    assert _error(model, one_pass, pose) > 0.1
+    assert ImageRefineSettings().passes == 2
+    assert _error(model, refine_to_image(model, start, gradient, CAMERA, image=image), pose) < 0.03
+
+
+def test_refinement_passes_below_one_are_refused():
+    with pytest.raises(CornetError, match="passes must be 1 or more"):
+        ImageRefineSettings(passes=0)
+
+
 def test_refinement_never_turns_a_correct_pose_into_a_wrong_one(tless_models):
     # Correct poses (exact, and a little off) of three objects in cluttered scenes: refined
     # and kept where the image agrees better, as the pose search does, they stay correct.
@@ -293,6 +313,35 @@ def test_corners_fitted_closely_do_not_refuse_a_pose_the_detectors_noise_allows_
 
     assert consistent_with_corners(pose, shifted(4.5), evidence, CAMERA)
     assert not consistent_with_corners(pose, shifted(12.0), evidence, CAMERA)
+
+
+def test_where_the_last_pass_goes_further_than_the_corners_allow_an_earlier_pass_end_is_kept(
+    tless_models, monkeypatch
+):
+    # The first pass ends 4° and 4% of the diameter off the truth, where six precise corners
+    # were detected; the second ends on the truth, which scores best and which they refuse.
+    model = tless_models[8]
+    corners = extract_corners(model)
+    rng = np.random.default_rng(7)
+    truth, image = _scene(model, rng)
+    first_end = _perturbed(truth, rng, 4.0, 0.04, model.diameter)
+    start = _perturbed(first_end, rng, 1.0, 0.01, model.diameter)
+    evidence = _evidence(corners, first_end, rng, 0.3, 0.3, 6)
+    gradient = image_gradients(image)
+    scores, _, _ = score_poses(model, [truth, first_end, start], image, CAMERA, gradients=gradient)
+    assert scores[0] > scores[1] > scores[2]
+    precise = ImageRefineSettings(corner_noise_px=(0.5, 0.5))
+    assert not consistent_with_corners(start, truth, evidence, CAMERA, precise.corner_noise_px)
+
+    def two_passes(model, poses, *args, **kwargs):
+        return [[first_end], [truth]]
+
+    monkeypatch.setattr("cornet.pose.image_refine.refine_poses_by_pass", two_passes)
+    kept, kept_scores, replaced, *_ = refine_where_better(
+        model, [start], scores[2:], image, gradient, CAMERA, precise, evidence=[evidence]
+    )
+    assert replaced[0] and kept[0] is first_end
+    assert kept_scores[0] == pytest.approx(scores[1], abs=1e-4)  # scored in another batch
 
 
 def test_rough_corners_matched_to_the_wrong_corners_do_not_refuse_the_truth(tless_models):

@@ -502,11 +502,12 @@ def test_a_single_corner_with_short_arms_is_brought_back_to_its_depth_by_the_res
     detected[:, 1:] = detected[:, :1] + 0.85 * (detected[:, 1:] - detected[:, :1])
 
     def error(restarts: tuple[float, ...]) -> float:
-        # The budgets before 2026-12-20's (160 scored where, as here, no pose has two inliers):
-        # with 36 poses refined against the image, one of them lands at the right depth without
-        # the restarts, and the scene no longer tests them.
+        # The budgets before 2026-12-20's (160 scored where, as here, no pose has two inliers)
+        # and one pass of the image refinement's rounds: with 36 poses refined against the
+        # image, or with two passes, a pose lands at the right depth without the restarts, and
+        # the scene no longer tests them.
         settings = PoseSettings(spacing=SPACING, depth_restarts=restarts, max_refined=256, max_scored=160,
-                                image_refine_top=12)  # fmt: skip
+                                image_refine_top=12, image_refine=ImageRefineSettings(passes=1))  # fmt: skip
         return _add(model, estimate_poses(model, corners, detected, image, CAMERA, settings)[0].pose, pose)
 
     assert error(()) > 0.05 * model.diameter  # the scene is one where the restarts matter

@@ -702,8 +702,8 @@ def _add_estimate(sub) -> None:
     p.add_argument(
         "--fast",
         action="store_true",
-        help="the search's smaller budgets (PoseSettings.fast: 12 poses refined against the image, 32 scored, "
-        "256 clusters refined): about 2.5 times faster, finds fewer among false detections",
+        help="the search's smaller budgets (PoseSettings.fast: 12 poses refined against the image in one pass, "
+        "32 scored, 256 clusters refined): several times faster, finds fewer among false detections",
     )
     p.add_argument(
         "--score-exponent",

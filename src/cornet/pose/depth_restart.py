@@ -21,7 +21,7 @@ from cornet.pose.image_refine import (
     CornerEvidence,
     ImageRefineSettings,
     consistent_with_corners,
-    refine_poses_to_image,
+    refine_poses_by_pass,
 )
 from cornet.pose.score import score_poses
 
@@ -55,10 +55,10 @@ def restart_in_depth(
     same_within_mm: float = 0.0,
 ) -> tuple[list[Pose], np.ndarray, np.ndarray]:
     """Each of ``poses`` (N) moved along its ray by each of ``factors`` (:func:`along_ray`),
-    refined against the image (all N × F at once, ``refine_poses_to_image``), and replaced by
-    the best-scoring of its restarts that beats it and does not contradict the corners it was
-    found from, ``evidence`` (``consistent_with_corners``, against the pose itself, not
-    against its moved start).
+    refined against the image (all N × F at once, ``refine_poses_by_pass``), and replaced by
+    the best-scoring of its restarts (where each pass of the rounds ended) that beats it and
+    does not contradict the corners it was found from, ``evidence``
+    (``consistent_with_corners``, against the pose itself, not against its moved start).
 
     A restart beats a pose by scoring above its score ``scores`` (N,), and by more than
     ``margin`` where it ends within ``same_within_mm`` of it (:func:`displacement`): within a
@@ -72,16 +72,18 @@ def restart_in_depth(
     if not poses or not factors:
         return list(poses), scores.copy(), np.zeros(len(poses), bool)
     starts = [along_ray(pose, f) for pose in poses for f in factors]
-    moved = refine_poses_to_image(model, starts, gradient, camera, settings, image)
+    ends = refine_poses_by_pass(model, starts, gradient, camera, settings, image)  # (P, N × F)
+    moved = [ends[p][k * len(factors) + j] for k in range(len(poses)) for p in range(len(ends))
+             for j in range(len(factors))]  # fmt: skip
     moved_scores, _, _ = score_poses(scoring_model or model, moved, image, camera, crop, orientation, gradient)
-    moved_scores = moved_scores.reshape(len(poses), len(factors))
+    moved_scores = moved_scores.reshape(len(poses), len(ends) * len(factors))
     chosen, chosen_scores = list(poses), scores.copy()
     replaced = np.zeros(len(poses), bool)
     for k, pose in enumerate(poses):
         for j in np.argsort(-moved_scores[k], kind="stable"):
             if moved_scores[k, j] <= scores[k]:
                 break
-            end = moved[k * len(factors) + j]
+            end = moved[k * moved_scores.shape[1] + j]
             if moved_scores[k, j] <= scores[k] + margin and displacement(model, pose, end) <= same_within_mm:
                 continue
             if evidence is None or consistent_with_corners(pose, end, evidence[k], camera, settings.corner_noise_px):

@@ -17,9 +17,9 @@
 5. the best ``max_scored`` by inliers are rendered and scored against the image gradients
    and by how well their silhouettes separate the image's colours;
 6. the ``image_refine_top`` best distinct ones (by score × sqrt(inliers / most inliers)) are
-   refined against the image's edges
-   (``cornet.pose.image_refine``), each kept where the image agrees better and its corners
-   do not object;
+   refined against the image's edges (``cornet.pose.image_refine``, two passes of its
+   rounds), each replaced by the best-scoring end of a pass where the image agrees better
+   and its corners do not object;
 7. they are ranked by score × sqrt(inliers / most inliers) × the colour separation of their
    silhouettes (``cornet.pose.separation``), and non-maximum suppression
    between poses whose renderings overlap (IoU > ``nms_iou``) keeps several instances of
@@ -164,9 +164,12 @@ class PoseSettings:
 
     def fast(self) -> PoseSettings:
         """These settings with the budgets before 2026-12-20 (256 clusters refined, 32 poses
-        scored, 12 refined against the image): about 2.5 times faster (bench/pose.py), and
-        finds fewer among false detections (bench/single_object.py 43% against 54%)."""
-        return replace(self, max_refined=256, max_scored=32, image_refine_top=12)
+        scored, 12 refined against the image) and one pass of the image refinement's rounds
+        (``ImageRefineSettings.passes``): several times faster (bench/pose.py), and finds
+        fewer among false detections (bench/single_object.py: these budgets found 43% of its
+        240 scenes before the ranking by colour separation, the defaults 62.5%)."""
+        return replace(self, max_refined=256, max_scored=32, image_refine_top=12,
+                       image_refine=replace(self.image_refine, passes=1))  # fmt: skip
 
     @staticmethod
     def for_detector(detector) -> PoseSettings:

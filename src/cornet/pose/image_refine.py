@@ -20,7 +20,8 @@ One round, at the current pose:
    with Huber weights, over a 6-DOF twist of the pose.
 
 Rounds go from a wide search range to a narrow one (``ImageRefineSettings.search_px``), so
-a pose several degrees and centimetres off first moves as a whole, then settles. The poses
+a pose several degrees and centimetres off first moves as a whole, then settles; the rounds
+run twice over (``ImageRefineSettings.passes``). The poses
 refined for one image go through the rounds in step (:func:`refine_poses_to_image`); a
 round may reproject the samples of the last rendering instead of rendering again, where
 the pose has hardly moved the camera around the model (``ImageRefineSettings.rerender_deg``).
@@ -41,6 +42,7 @@ import cv2
 import numpy as np
 
 from cornet.corners import Corners
+from cornet.errors import CornetError
 from cornet.geometry import Camera, Pose, project, project_points, twist_jacobian
 from cornet.mesh import CadModel
 from cornet.pose.score import (
@@ -59,6 +61,13 @@ from cornet.threads import get_threads, thread_map
 @dataclass(frozen=True)
 class ImageRefineSettings:
     search_px: tuple[float, ...] = (32.0, 24.0, 16.0, 10.0, 6.0, 4.0)  # half-length of the lines per round
+    # The rounds of ``search_px`` run this many times over. From 10% of the diameter off, one
+    # pass often ends with part of the outline still off the image's edges, beyond the reach
+    # of the narrow last rounds; a second pass's wide rounds find them from there. With the
+    # best-scoring end of a pass kept (refine_where_better), bench/single_object.py finds 150
+    # of its 240 scenes against 143 with one pass (78 and 72 of the first 120, 72 and 71 of
+    # the next), at about a third more time a search.
+    passes: int = 2
     crop: tuple[int, int] = (240, 180)  # rendering window, pixels (the model is scaled to fit)
     max_points: int = 300  # correspondence lines per round
     huber_px: float = 2.0
@@ -101,6 +110,15 @@ class ImageRefineSettings:
     # apexes hold it to within their noise. A more precise detector should say so: precise
     # corners hold a pose's depth, which edges hardly fix.
     corner_noise_px: tuple[float, float] = (3.5, 9.7)
+
+    def __post_init__(self) -> None:
+        if self.passes < 1:
+            raise CornetError(f"ImageRefineSettings.passes must be 1 or more, got {self.passes}")
+
+    @property
+    def rounds(self) -> tuple[float, ...]:
+        """The half-lengths of the lines of every round, in order (pixels)."""
+        return self.search_px * self.passes
 
 
 @dataclass(frozen=True)
@@ -491,12 +509,26 @@ def refine_poses_to_image(
     of all poses at once and takes their Gauss–Newton steps together (the cost of a round
     lay more in its many small steps than in its arithmetic). Each pose ends where it ends
     refined alone, or where the one it came close to ends (``settings.merge_within``)."""
+    return refine_poses_by_pass(model, poses, gradient, camera, settings, image)[-1]
+
+
+def refine_poses_by_pass(
+    model: CadModel,
+    poses: list[Pose],
+    gradient: np.ndarray,
+    camera: Camera,
+    settings: ImageRefineSettings = ImageRefineSettings(),
+    image: np.ndarray | None = None,
+) -> list[list[Pose]]:
+    """:func:`refine_poses_to_image`, with where each pose stood at the end of each pass of
+    the rounds (``settings.passes``): (P, N) poses, the last pass's ends last."""
     poses = list(poses)
     contours: list[ContourPoints | None] = [None] * len(poses)
     rendered = list(poses)
     active = list(range(len(poses)))
     leader = list(range(len(poses)))
-    for half_range in settings.search_px:
+    ends: list[list[Pose]] = []
+    for round_index, half_range in enumerate(settings.rounds):
         if settings.merge_within is not None:
             active = _merge_close(poses, active, leader, *settings.merge_within)
         stale = [k for k in active if contours[k] is None
@@ -523,9 +555,11 @@ def refine_poses_to_image(
         # Each pose's round is its own: a share of the poses a thread, the stale ones dealt out in turn.
         threads = max(1, min(get_threads(), len(active)))
         active = sorted(k for kept in thread_map(advance, [active[i::threads] for i in range(threads)]) for k in kept)
+        if (round_index + 1) % len(settings.search_px) == 0 or not active:
+            ends.append([poses[_root(leader, k)] for k in range(len(poses))])
         if not active:
             break
-    return [poses[_root(leader, k)] for k in range(len(poses))]
+    return ends + [ends[-1]] * (settings.passes - len(ends))  # every pose stopped early: the rest stand still
 
 
 def _refine_round(
@@ -729,7 +763,9 @@ def refine_where_better(
     """Refine each pose (:func:`refine_to_image`) and keep the result where its gradient score
     beats the pose's ``scores`` (N,), computed with the same ``crop`` and ``orientation``, and
     where it does not contradict the detected corners it was found from, ``evidence``
-    (:func:`consistent_with_corners`).
+    (:func:`consistent_with_corners`). The results are where each pass of the rounds ended
+    (``settings.passes``): the best-scoring one that the corners allow is kept, since a later
+    pass may pull a pose onto the truth a little further than rough corners agree to.
 
     ``model`` is refined against the image in full detail (a simplified mesh's outline is
     off by its cell size, a bias the refinement would follow); ``scoring_model`` (default:
@@ -740,12 +776,22 @@ def refine_where_better(
         (N, h, w) and windows of the refined poses as scored (``cornet.pose.score.score_poses``;
         those of the replaced poses are the kept poses' own).
     """
-    moved = refine_poses_to_image(model, poses, gradient, camera, settings, image)
-    moved_scores, masks, windows = score_poses(scoring_model or model, moved, image, camera, crop, orientation,
-                                               gradient)  # fmt: skip
-    better = moved_scores > np.asarray(scores)
-    for k, (start, end) in enumerate(zip(poses, moved, strict=True)):
-        if better[k] and evidence is not None:
-            better[k] = consistent_with_corners(start, end, evidence[k], camera, settings.corner_noise_px)
-    chosen = [m if b else p for p, m, b in zip(poses, moved, better, strict=True)]
-    return chosen, np.where(better, moved_scores, scores), better, masks, windows
+    ends = refine_poses_by_pass(model, poses, gradient, camera, settings, image)  # (P, N)
+    flat = [pose for pass_ends in ends for pose in pass_ends]
+    flat_scores, flat_masks, flat_windows = score_poses(scoring_model or model, flat, image, camera, crop,
+                                                        orientation, gradient)  # fmt: skip
+    count = len(poses)
+    end_scores = flat_scores.reshape(len(ends), count)
+    scores = np.asarray(scores, dtype=float)
+    chosen, chosen_scores = list(poses), scores.copy()
+    replaced = np.zeros(count, bool)
+    pick = (len(ends) - 1) * count + np.arange(count)  # the last pass's, where none is kept
+    for k, start in enumerate(poses):
+        for p in np.argsort(-end_scores[:, k], kind="stable"):
+            if end_scores[p, k] <= scores[k]:
+                break
+            end = ends[p][k]
+            if evidence is None or consistent_with_corners(start, end, evidence[k], camera, settings.corner_noise_px):
+                chosen[k], chosen_scores[k], replaced[k], pick[k] = end, end_scores[p, k], True, p * count + k
+                break
+    return chosen, chosen_scores, replaced, flat_masks[pick], flat_windows.take(pick)
