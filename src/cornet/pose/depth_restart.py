@@ -20,7 +20,7 @@ from cornet.mesh import CadModel
 from cornet.pose.image_refine import (
     CornerEvidence,
     ImageRefineSettings,
-    consistent_with_corners,
+    best_allowed,
     refine_poses_by_pass,
 )
 from cornet.pose.score import score_poses
@@ -79,14 +79,15 @@ def restart_in_depth(
     moved_scores = moved_scores.reshape(len(poses), len(ends) * len(factors))
     chosen, chosen_scores = list(poses), scores.copy()
     replaced = np.zeros(len(poses), bool)
+    per_pose = moved_scores.shape[1]
     for k, pose in enumerate(poses):
-        for j in np.argsort(-moved_scores[k], kind="stable"):
-            if moved_scores[k, j] <= scores[k]:
-                break
-            end = moved[k * moved_scores.shape[1] + j]
-            if moved_scores[k, j] <= scores[k] + margin and displacement(model, pose, end) <= same_within_mm:
-                continue
-            if evidence is None or consistent_with_corners(pose, end, evidence[k], camera, settings.corner_noise_px):
-                chosen[k], chosen_scores[k], replaced[k] = end, moved_scores[k, j], True
-                break
+        own = moved[k * per_pose : (k + 1) * per_pose]
+
+        def eligible(end: Pose, end_score: float, k: int = k, pose: Pose = pose) -> bool:
+            return end_score > scores[k] + margin or displacement(model, pose, end) > same_within_mm
+
+        j = best_allowed(pose, scores[k], own, moved_scores[k], None if evidence is None else evidence[k], camera,
+                         settings.corner_noise_px, eligible)  # fmt: skip
+        if j is not None:
+            chosen[k], chosen_scores[k], replaced[k] = own[j], moved_scores[k, j], True
     return chosen, chosen_scores, replaced

@@ -787,11 +787,33 @@ def refine_where_better(
     replaced = np.zeros(count, bool)
     pick = (len(ends) - 1) * count + np.arange(count)  # the last pass's, where none is kept
     for k, start in enumerate(poses):
-        for p in np.argsort(-end_scores[:, k], kind="stable"):
-            if end_scores[p, k] <= scores[k]:
-                break
-            end = ends[p][k]
-            if evidence is None or consistent_with_corners(start, end, evidence[k], camera, settings.corner_noise_px):
-                chosen[k], chosen_scores[k], replaced[k], pick[k] = end, end_scores[p, k], True, p * count + k
-                break
+        own = [pass_ends[k] for pass_ends in ends]
+        p = best_allowed(start, scores[k], own, end_scores[:, k], None if evidence is None else evidence[k], camera,
+                         settings.corner_noise_px)  # fmt: skip
+        if p is not None:
+            chosen[k], chosen_scores[k], replaced[k], pick[k] = own[p], end_scores[p, k], True, p * count + k
     return chosen, chosen_scores, replaced, flat_masks[pick], flat_windows.take(pick)
+
+
+def best_allowed(
+    start: Pose,
+    score: float,
+    ends: list[Pose],
+    end_scores: np.ndarray,
+    evidence: CornerEvidence | None,
+    camera: Camera,
+    least_noise: tuple[float, float],
+    eligible: Callable[[Pose, float], bool] | None = None,
+) -> int | None:
+    """The index of the best-scoring of the refinements ``ends`` (M) of ``start`` whose score
+    ``end_scores`` (M,) beats ``score``, which ``eligible`` (end, its score → bool) accepts, if
+    given, and which does not contradict the corners ``start`` was found from (``evidence``,
+    :func:`consistent_with_corners`; None: no corners to ask); None where there is none."""
+    for j in np.argsort(-np.asarray(end_scores), kind="stable"):
+        if end_scores[j] <= score:
+            return None
+        if eligible is not None and not eligible(ends[j], float(end_scores[j])):
+            continue
+        if evidence is None or consistent_with_corners(start, ends[j], evidence, camera, least_noise):
+            return int(j)
+    return None
