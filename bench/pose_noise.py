@@ -27,6 +27,7 @@ import warnings
 from dataclasses import dataclass
 
 import numpy as np
+from tqdm import tqdm
 
 from cornet.parallel import spawn_pool
 
@@ -115,9 +116,20 @@ def run_trials(
     overrides = overrides or {}
     if workers <= 1:
         _init(seed, overrides, mirrored, outliers)
-        return [t for task in tasks for t in _run(task)]
+        return _collect(map(_run, tasks), len(tasks))
     with spawn_pool(workers, _init, (seed, overrides, mirrored, outliers)) as pool:
-        return [t for chunk in pool.imap(_run, tasks) for t in chunk]
+        return _collect(pool.imap(_run, tasks), len(tasks))
+
+
+def _collect(chunks, count: int) -> list[Trial]:
+    """The trials of ``count`` scenes as they come, with a progress bar (a scene's searches
+    at every level take 10–40 s)."""
+    trials = []
+    with tqdm(total=count, unit="scene", desc="pose_noise") as bar:
+        for chunk in chunks:
+            trials += chunk
+            bar.update(1)
+    return trials
 
 
 def table(trials: list[Trial], levels: list[tuple[float, float]]) -> str:

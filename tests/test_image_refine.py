@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -245,6 +247,11 @@ def test_refinement_passes_below_one_are_refused():
         ImageRefineSettings(passes=0)
 
 
+def test_a_negative_margin_for_the_image_to_overrule_the_corners_is_refused():
+    with pytest.raises(CornetError, match="image_overrules_corners_by must be 0 or more"):
+        ImageRefineSettings(image_overrules_corners_by=-0.1)
+
+
 def test_refinement_never_turns_a_correct_pose_into_a_wrong_one(tless_models):
     # Correct poses (exact, and a little off) of three objects in cluttered scenes: refined
     # and kept where the image agrees better, as the pose search does, they stay correct.
@@ -330,7 +337,9 @@ def test_where_the_last_pass_goes_further_than_the_corners_allow_an_earlier_pass
     gradient = image_gradients(image)
     scores, _, _ = score_poses(model, [truth, first_end, start], image, CAMERA, gradients=gradient)
     assert scores[0] > scores[1] > scores[2]
-    precise = ImageRefineSettings(corner_noise_px=(0.5, 0.5))
+    # The corners decide alone here (the truth beats the start by more than the image's
+    # default margin to overrule them).
+    precise = ImageRefineSettings(corner_noise_px=(0.5, 0.5), image_overrules_corners_by=None)
     assert not consistent_with_corners(start, truth, evidence, CAMERA, precise.corner_noise_px)
 
     def two_passes(model, poses, *args, **kwargs):
@@ -375,3 +384,34 @@ def test_a_wrong_pose_refined_does_not_outscore_the_right_one(tless_models):
     candidates = [refine_to_image(model, p, gradient, CAMERA) for p in (pose, wrong)]
     scores, _, _ = score_poses(model, candidates, image, CAMERA, gradients=gradient)
     assert scores[0] > scores[1]
+
+
+def test_a_refinement_the_image_prefers_by_far_is_kept_though_the_corners_refuse_it(tless_models, monkeypatch):
+    # A wrong pose, 20° and 15% of the diameter off, found from twelve detections that all
+    # fit it: among false detections, chance matches. Refined onto the truth, it explains
+    # them far worse, and the corners refuse it; the image prefers it by far more than the
+    # margin, and it is kept.
+    model = tless_models[8]
+    corners = extract_corners(model)
+    rng = np.random.default_rng(5)
+    truth, image = _scene(model, rng)
+    start = _perturbed(truth, rng, 20.0, 0.15, model.diameter)
+    evidence = _evidence(corners, start, rng, 2.0, 9.0, 12)
+    gradient = image_gradients(image)
+    scores, _, _ = score_poses(model, [truth, start], image, CAMERA, gradients=gradient)
+    settings = ImageRefineSettings()
+    assert scores[0] - scores[1] > settings.image_overrules_corners_by
+    assert not consistent_with_corners(start, truth, evidence, CAMERA, settings.corner_noise_px)
+    monkeypatch.setattr("cornet.pose.image_refine.refine_poses_by_pass", lambda *args, **kwargs: [[truth]])
+
+    def kept(settings: ImageRefineSettings) -> Pose:
+        poses, _, replaced, *_ = refine_where_better(
+            model, [start], scores[1:], image, gradient, CAMERA, settings, evidence=[evidence]
+        )
+        assert replaced[0] == (poses[0] is truth)
+        return poses[0]
+
+    assert kept(settings) is truth
+    assert kept(replace(settings, image_overrules_corners_by=None)) is start
+    # A margin above what the image gains: the corners decide again.
+    assert kept(replace(settings, image_overrules_corners_by=float(scores[0] - scores[1]) + 0.01)) is start

@@ -19,7 +19,8 @@
 6. the ``image_refine_top`` best distinct ones (by score × sqrt(inliers / most inliers)) are
    refined against the image's edges (``cornet.pose.image_refine``, two passes of its
    rounds), each replaced by the best-scoring end of a pass where the image agrees better
-   and its corners do not object;
+   and its corners do not object (or where the image agrees better by far,
+   ``ImageRefineSettings.image_overrules_corners_by``);
 7. they are ranked by score × sqrt(inliers / most inliers) × the colour separation of their
    silhouettes (``cornet.pose.separation``), and non-maximum suppression
    between poses whose renderings overlap (IoU > ``nms_iou``) keeps several instances of
@@ -167,7 +168,7 @@ class PoseSettings:
         scored, 12 refined against the image) and one pass of the image refinement's rounds
         (``ImageRefineSettings.passes``): several times faster (bench/pose.py), and finds
         fewer among false detections (bench/single_object.py: these budgets found 43% of its
-        240 scenes before the ranking by colour separation, the defaults 62.5%)."""
+        240 scenes before the ranking by colour separation, the defaults 74.6%)."""
         return replace(self, max_refined=256, max_scored=32, image_refine_top=12,
                        image_refine=replace(self.image_refine, passes=1))  # fmt: skip
 

@@ -110,10 +110,27 @@ class ImageRefineSettings:
     # apexes hold it to within their noise. A more precise detector should say so: precise
     # corners hold a pose's depth, which edges hardly fix.
     corner_noise_px: tuple[float, float] = (3.5, 9.7)
+    # A refinement whose score beats its start's by more than this is kept whatever the
+    # corners say (None: the corners always decide). The corners' test judges a refined pose
+    # by the detections its start explained, and a wrong start's are chance matches among
+    # false detections, which the truth explains less well: on the first 120 scenes of
+    # bench/single_object.py, 12 of the 42 objects missed had been refined to within 10% of
+    # the diameter and refused, the best of those ends in each scene scoring 0.28–0.57 above
+    # its start, where refused refinements that went further wrong gained 0.12 median (0.28
+    # at the 95th percentile). With it the search finds 179 of that bench's 240 scenes
+    # against 150 (margins 0.1 and 0 found as many of the first 120 as 0.2). The depth
+    # restarts (cornet.pose.depth_restart) stay the corners' to refuse: depth is what edges
+    # hardly fix, and what precise corners hold.
+    image_overrules_corners_by: float | None = 0.2
 
     def __post_init__(self) -> None:
         if self.passes < 1:
             raise CornetError(f"ImageRefineSettings.passes must be 1 or more, got {self.passes}")
+        if self.image_overrules_corners_by is not None and self.image_overrules_corners_by < 0:
+            raise CornetError(
+                f"ImageRefineSettings.image_overrules_corners_by must be 0 or more (or None), "
+                f"got {self.image_overrules_corners_by}"
+            )
 
     @property
     def rounds(self) -> tuple[float, ...]:
@@ -763,7 +780,8 @@ def refine_where_better(
     """Refine each pose (:func:`refine_to_image`) and keep the result where its gradient score
     beats the pose's ``scores`` (N,), computed with the same ``crop`` and ``orientation``, and
     where it does not contradict the detected corners it was found from, ``evidence``
-    (:func:`consistent_with_corners`). The results are where each pass of the rounds ended
+    (:func:`consistent_with_corners`), unless it beats the pose's score by more than
+    ``settings.image_overrules_corners_by``. The results are where each pass of the rounds ended
     (``settings.passes``): the best-scoring one that the corners allow is kept, since a later
     pass may pull a pose onto the truth a little further than rough corners agree to.
 
@@ -789,7 +807,7 @@ def refine_where_better(
     for k, start in enumerate(poses):
         own = [pass_ends[k] for pass_ends in ends]
         p = best_allowed(start, scores[k], own, end_scores[:, k], None if evidence is None else evidence[k], camera,
-                         settings.corner_noise_px)  # fmt: skip
+                         settings.corner_noise_px, overruled_by=settings.image_overrules_corners_by)  # fmt: skip
         if p is not None:
             chosen[k], chosen_scores[k], replaced[k], pick[k] = own[p], end_scores[p, k], True, p * count + k
     return chosen, chosen_scores, replaced, flat_masks[pick], flat_windows.take(pick)
@@ -804,16 +822,20 @@ def best_allowed(
     camera: Camera,
     least_noise: tuple[float, float],
     eligible: Callable[[Pose, float], bool] | None = None,
+    overruled_by: float | None = None,
 ) -> int | None:
     """The index of the best-scoring of the refinements ``ends`` (M) of ``start`` whose score
     ``end_scores`` (M,) beats ``score``, which ``eligible`` (end, its score → bool) accepts, if
     given, and which does not contradict the corners ``start`` was found from (``evidence``,
-    :func:`consistent_with_corners`; None: no corners to ask); None where there is none."""
+    :func:`consistent_with_corners`; None: no corners to ask) unless it beats ``score`` by
+    more than ``overruled_by`` (None: the corners always decide); None where there is none."""
+    overrule = np.inf if overruled_by is None else overruled_by
     for j in np.argsort(-np.asarray(end_scores), kind="stable"):
         if end_scores[j] <= score:
             return None
         if eligible is not None and not eligible(ends[j], float(end_scores[j])):
             continue
-        if evidence is None or consistent_with_corners(start, ends[j], evidence, camera, least_noise):
+        if (end_scores[j] - score > overrule or evidence is None
+                or consistent_with_corners(start, ends[j], evidence, camera, least_noise)):  # fmt: skip
             return int(j)
     return None
