@@ -538,13 +538,9 @@ def test_one_thread_and_two_find_the_same_poses_to_the_last_digit(tless_models):
         assert np.array_equal(a.inlier_detections, b.inlier_detections)
 
 
-def test_a_wrong_pose_explaining_more_corners_loses_to_the_true_one_once_the_colours_count(tless_models):
-    # Six precise corners of a pose 25° and some 15% of the diameter off, two of the true one:
-    # the wrong pose's outline crosses the object and the plane's texture, and its gradient
-    # score discounted by the share of corners it explains beats the true pose's; its
-    # silhouette separates the colours far worse.
-    model = tless_models[26]
-    corners = extract_corners(model)
+def _precise_corners_of_a_wrong_pose(model, corners):
+    """A scene of T-LESS 26 with six precise corners of a pose 25° and some 15% of the
+    diameter off and two of the true one: (true pose, image, detections)."""
     rng = np.random.default_rng(2)
     pose = _random_pose(rng)
     image = _scene(model, pose, rng).rgb
@@ -554,10 +550,35 @@ def test_a_wrong_pose_explaining_more_corners_loses_to_the_true_one_once_the_col
     )
     true_corners = _visible_detections(model, corners, pose, rng, 1.0, 2)
     detected = rng.permutation(np.concatenate([true_corners, _visible_detections(model, corners, wrong, rng, 1.0, 6)]))
+    return pose, image, detected
+
+
+def test_a_wrong_pose_explaining_more_corners_loses_to_the_true_one_once_the_colours_count(tless_models):
+    # The wrong pose's outline crosses the object and the plane's texture, and its gradient
+    # score discounted by the share of corners it explains beats the true pose's; its
+    # silhouette separates the colours far worse. The corners decide every refinement here
+    # (the image, let overrule them, brings the wrong pose home: the test below).
+    model = tless_models[26]
+    corners = extract_corners(model)
+    pose, image, detected = _precise_corners_of_a_wrong_pose(model, corners)
+    corners_decide = ImageRefineSettings(image_overrules_corners_by=None)
     errors = {}
     for exponent in (0.0, 1.0):
-        settings = PoseSettings(spacing=SPACING, separation_exponent=exponent)
+        settings = PoseSettings(spacing=SPACING, separation_exponent=exponent, image_refine=corners_decide)
         best = estimate_poses(model, corners, detected, image, CAMERA, settings)[0]
         errors[exponent] = _add(model, best.pose, pose) / model.diameter
         assert 0 <= best.separation <= 1
     assert errors[1.0] < 0.05 and errors[0.0] > 0.3
+
+
+def test_a_wrong_pose_fitting_more_corners_is_refined_onto_the_truth_where_the_image_prefers_it_by_far(
+    tless_models,
+):
+    # The same scene, ranked without the colours: the corners alone leave the wrong pose on
+    # top (above); the image, which prefers the truth by far, overrules them.
+    model = tless_models[26]
+    corners = extract_corners(model)
+    pose, image, detected = _precise_corners_of_a_wrong_pose(model, corners)
+    settings = PoseSettings(spacing=SPACING, separation_exponent=0.0)
+    best = estimate_poses(model, corners, detected, image, CAMERA, settings)[0]
+    assert _add(model, best.pose, pose) / model.diameter < 0.05
