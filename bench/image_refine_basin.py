@@ -1,12 +1,13 @@
 """The basin of the refinement against the image: from how far off does it come back?
 
-    python bench/image_refine_basin.py [--scenes 4] [--out docs/images/image_refine_basin.png]
+    python bench/image_refine_basin.py [--scenes 4] [--passes 2] [--out docs/images/image_refine_basin.png]
 
 For each of the T-LESS objects 7, 8, 20, 26, 29, ``--scenes`` rendered scenes of the object
 alone on a textured plane, 0.6–0.8 m away. Each true pose is turned by a rotation error
 (random axis) and shifted by a translation error (random direction, % of the diameter),
 then refined against the image (``cornet.pose.image_refine.refine_to_image``, the full model
-and the image's colours, as the pose search refines). Success = the refined pose within 10%
+and the image's colours, as the pose search refines; ``--passes`` passes of its rounds, the
+search's by default; the pose where the last pass ended). Success = the refined pose within 10%
 of the diameter (ADD up to the symmetries found from the geometry); the start counts as a
 success only when it already was. Prints the table and draws it.
 """
@@ -45,14 +46,16 @@ def _init() -> None:
         _STATE[obj_id] = (maker, model.sample_points(1000, seed=0), find_symmetries(model).discrete)
 
 
-def _run(task: tuple[int, int]) -> np.ndarray:
-    """(rotations, translations, 2): errors (× diameter) before and after, one scene."""
+def _run(task: tuple[int, int, int]) -> np.ndarray:
+    """(rotations, translations, 2): errors (× diameter) before and after, one scene
+    (object, scene index, passes of the refinement's rounds)."""
     from cornet.eval.metrics import add_symmetric
     from cornet.geometry import Pose, axis_angle_to_matrix
-    from cornet.pose.image_refine import refine_to_image
+    from cornet.pose.image_refine import ImageRefineSettings, refine_to_image
     from cornet.pose.score import image_gradients
 
-    obj_id, scene_index = task
+    obj_id, scene_index, passes = task
+    settings = ImageRefineSettings(passes=passes)
     maker, points, symmetries = _STATE[obj_id]
     scene = maker.make(0, scene_index)
     model, truth, camera = maker.models[obj_id], scene.spec.objects[0].pose, scene.spec.camera
@@ -65,7 +68,7 @@ def _run(task: tuple[int, int]) -> np.ndarray:
             direction /= np.linalg.norm(direction)
             R = axis_angle_to_matrix(rng.normal(size=3), np.radians(degrees)) @ truth.R
             start = Pose(R, truth.t + share / 100 * model.diameter * direction)
-            refined = refine_to_image(model, start, gradient, camera, image=scene.rgb)
+            refined = refine_to_image(model, start, gradient, camera, settings, image=scene.rgb)
             for k, pose in enumerate((start, refined)):
                 out[i, j, k] = add_symmetric(pose.R, pose.t, truth.R, truth.t, points, symmetries) / model.diameter
     return out
@@ -101,17 +104,24 @@ def draw(success: np.ndarray, path: str) -> None:
 
 
 def main() -> None:
+    from cornet.pose.image_refine import ImageRefineSettings
+
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--scenes", type=int, default=4, help="scenes per object (default: %(default)s)")
     parser.add_argument("--workers", type=int, default=2, help="processes (default: %(default)s)")
+    parser.add_argument("--passes", type=int, default=ImageRefineSettings().passes,
+                        help="passes of the refinement's rounds (default: the search's, %(default)s)")  # fmt: skip
     parser.add_argument("--out", default="docs/images/image_refine_basin.png", help="figure (default: %(default)s)")
     args = parser.parse_args()
-    tasks = [(obj_id, s) for obj_id in OBJECTS for s in range(args.scenes)]
+    if args.passes < 1 or args.scenes < 1:
+        parser.error(f"--passes and --scenes must be 1 or more, got {args.passes} and {args.scenes}")
+    tasks = [(obj_id, s, args.passes) for obj_id in OBJECTS for s in range(args.scenes)]
     with spawn_pool(args.workers, _init) as pool:
         errors = np.stack(pool.map(_run, tasks))  # (tasks, R, T, 2)
     before = (errors[..., 0] < 0.1).mean(axis=0)
     after = (errors[..., 1] < 0.1).mean(axis=0)
-    print("within 10% of the diameter after refinement (before), rows: rotation error, columns: translation error")
+    print(f"within 10% of the diameter after refinement ({args.passes} passes; before), "
+          "rows: rotation error, columns: translation error")  # fmt: skip
     print("| rotation \\\\ translation | " + " | ".join(f"{t:g}%" for t in TRANSLATIONS) + " |")
     print("|---|" + "---|" * len(TRANSLATIONS))
     for i, degrees in enumerate(ROTATIONS):

@@ -142,7 +142,7 @@ def test_eval_help_shows_percent_signs_once(capsys):
 
 def _estimate_args(**options) -> argparse.Namespace:
     defaults = {"detections": "detections.json", "corner_noise": None, "max_poses": 5, "refine_top": None,
-                "score_exponent": None, "fast": False}  # fmt: skip
+                "score_exponent": None, "fast": False, "image_overrules_corners_by": None}  # fmt: skip
     return argparse.Namespace(**{**defaults, **options})
 
 
@@ -190,6 +190,23 @@ def test_estimate_weighs_the_detections_by_their_scores_only_when_told_and_refus
     assert estimate_settings(parsed, {}, None).score_exponent == 1.0
     with pytest.raises(CornetError, match=r"--score-exponent.*-0.5"):
         estimate_settings(_estimate_args(score_exponent=-0.5), {}, None)
+
+
+def test_estimate_lets_the_image_overrule_the_corners_by_the_margin_told_or_never_and_refuses_a_bad_margin():
+    from cornet.cli import estimate_settings
+    from cornet.pose.image_refine import ImageRefineSettings
+
+    def margin(**options):
+        return estimate_settings(_estimate_args(**options), {}, None).image_refine.image_overrules_corners_by
+
+    assert margin() == ImageRefineSettings().image_overrules_corners_by == 0.2
+    parsed = build_parser().parse_args(["estimate", "--model", "m.ply", "--image", "i.png", "--camera", "c.json",
+                                        "--image-overrules-corners-by", "0.35"])  # fmt: skip
+    assert estimate_settings(parsed, {}, None).image_refine.image_overrules_corners_by == 0.35
+    assert margin(image_overrules_corners_by="None") is None
+    for bad in ("-0.1", "much", "nan"):
+        with pytest.raises(CornetError, match=r"--image-overrules-corners-by"):
+            margin(image_overrules_corners_by=bad)
 
 
 @pytest.mark.parametrize("noise", [[-1.0, 2.0], [1.0], "3.5 9.7", [1.0, float("inf")]])

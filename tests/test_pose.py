@@ -12,7 +12,7 @@ from cornet.eval.metrics import add_symmetric
 from cornet.geometry import Camera, GeometryError, Pose, axis_angle_to_matrix, project, random_rotation, rotation_angle
 from cornet.parts import pocket_block
 from cornet.pose import PoseSettings, estimate_poses
-from cornet.pose.estimate import StageTimes, _one_per_instance, seed_corners
+from cornet.pose.estimate import StageTimes, _instance_members, _one_per_instance, seed_corners
 from cornet.pose.image_refine import ImageRefineSettings, apex_cost
 from cornet.pose.ransac import (
     Hypotheses,
@@ -454,6 +454,52 @@ def test_between_poses_of_one_instance_that_the_image_ranks_alike_the_corners_de
     # ranked apart by more than the image's uncertainty, or without the corners: the ranking
     assert _one_per_instance(np.array([0.77, 0.70, 0.6]), masks, settings, corner_cost.__getitem__) == [0, 2]
     assert _one_per_instance(np.array([0.77, 0.75, 0.6]), masks, settings, None) == [0, 2]
+
+
+def test_the_restarts_of_an_instance_take_its_best_distinct_poses_and_none_of_another_instance():
+    masks = np.zeros((5, 40, 60), bool)
+    masks[[0, 1, 3, 4], 5:25, 5:25] = True  # poses 0, 1, 3, 4: one instance
+    masks[2, 10:30, 35:55] = True  # pose 2: another
+    far = np.array([0.0, 0.0, 700.0])
+    turned = axis_angle_to_matrix([0.0, 1.0, 0.0], np.radians(30.0))
+    poses = [
+        Pose(np.eye(3), far),
+        Pose(np.eye(3), far + [1.0, 0.0, 0.0]),  # pose 0 again, within the clustering's reach
+        Pose(turned, far),
+        Pose(turned, far),  # 30° from pose 0
+        Pose(np.eye(3), far + [0.0, 0.0, 80.0]),  # 80 mm deeper
+    ]
+    ranking = np.array([0.9, 0.85, 0.8, 0.7, 0.6])
+    settings = PoseSettings(depth_restart_per_instance=3)
+    assert _instance_members(0, poses, ranking, masks, settings, diameter=100.0) == [0, 3, 4]
+    assert _instance_members(3, poses, ranking, masks, settings, diameter=100.0) == [3, 0, 4]
+    leader_alone = PoseSettings(depth_restart_per_instance=1)
+    assert _instance_members(0, poses, ranking, masks, leader_alone, diameter=100.0) == [0]
+    with pytest.raises(CornetError, match="depth_restart_per_instance"):
+        PoseSettings(depth_restart_per_instance=0)
+
+
+def test_the_search_restarts_in_depth_the_leading_instances_best_distinct_poses_beside_its_leader(
+    tless_models, monkeypatch
+):
+    import cornet.pose.estimate as estimate
+
+    model, corners, _, image, detected = _eight_precise_corners_among_eight_outliers(tless_models)
+    given: list[list[Pose]] = []
+    restart_in_depth = estimate.restart_in_depth
+
+    def recorded(model, poses, *args, **kwargs):
+        given.append(list(poses))
+        return restart_in_depth(model, poses, *args, **kwargs)
+
+    monkeypatch.setattr(estimate, "restart_in_depth", recorded)
+    for count in (1, 3):
+        estimate_poses(model, corners, detected, image, CAMERA, PoseSettings(depth_restart_per_instance=count))
+    leaders, with_members = given
+    assert len(leaders) in (1, 2)  # the best ranked with the colour separation, and without it
+    assert len(leaders) < len(with_members) <= 3 * len(leaders)
+    for a, b in zip(leaders, with_members, strict=False):  # the leaders first, as they were
+        assert np.array_equal(a.matrix(), b.matrix())
 
 
 def test_the_corner_cost_grows_with_the_distance_of_the_apexes_and_counts_each_detection_at_most_nine(tless_models):

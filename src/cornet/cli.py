@@ -713,6 +713,13 @@ def _add_estimate(sub) -> None:
         "0, scores ignored; 1 found 47%% of an unseen object alone in a clean scene against 43%%, and fewer "
         "objects in clutter)",
     )
+    p.add_argument(
+        "--image-overrules-corners-by",
+        metavar="MARGIN",
+        help="a refinement against the image whose gradient score beats its start's by more than this is kept "
+        "whatever the detected corners say; `none`: the corners always decide, for a detector whose corners are "
+        "precise (default: 0.2, ImageRefineSettings.image_overrules_corners_by)",
+    )
     p.add_argument("--scale", type=float, help="factor from the model file's unit to mm")
     p.add_argument("--device", default="cpu", help="cpu or cuda (default: %(default)s)")
     _add_runtime(p)
@@ -735,7 +742,8 @@ def _corner_noise(values, where: str) -> tuple[float, float]:
 def estimate_settings(args, detections_file: dict | None, detector) -> PoseSettings:
     """The pose search's settings for ``cornet estimate``: the detector's (or the detections
     file's) spacing and label orders, its corners' noise (``--corner-noise`` first, then the
-    file's ``corner_noise_px``), ``--max-poses``, ``--fast`` then ``--refine-top``, ``--score-exponent``."""
+    file's ``corner_noise_px``), ``--max-poses``, ``--fast`` then ``--refine-top``, ``--score-exponent``,
+    ``--image-overrules-corners-by``."""
     from dataclasses import replace
 
     from cornet.corners import LABEL_ORDERS
@@ -767,7 +775,23 @@ def estimate_settings(args, detections_file: dict | None, detector) -> PoseSetti
             settings = replace(settings, score_exponent=args.score_exponent)
         except CornetError as error:  # PoseSettings checks it; the message names the option
             raise CornetError(f"--score-exponent: {error}") from None
+    if args.image_overrules_corners_by is not None:
+        margin = _overrule_margin(args.image_overrules_corners_by)
+        settings = replace(settings, image_refine=replace(settings.image_refine, image_overrules_corners_by=margin))
     return replace(settings, max_results=args.max_poses)
+
+
+def _overrule_margin(text: str) -> float | None:
+    """``--image-overrules-corners-by``: a score margin of 0 or more, or `none`."""
+    if text.strip().lower() == "none":
+        return None
+    try:
+        margin = float(text)
+    except ValueError:
+        raise CornetError(f"--image-overrules-corners-by: a score margin (0 or more) or `none`, got {text!r}") from None
+    if not (math.isfinite(margin) and margin >= 0):
+        raise CornetError(f"--image-overrules-corners-by: the margin must be 0 or more, got {text}")
+    return margin
 
 
 def _run_estimate(args) -> int:

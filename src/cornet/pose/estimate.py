@@ -27,9 +27,10 @@
    the object, each once: of an instance's poses ranked within ``tie_margin`` of its best,
    the one whose projected apexes explain the detected ones best;
 8. the ``depth_restart_top`` best of these, and as many best ranked without the separation,
-   are refined against the image again from nearer along their rays (``depth_restarts``,
-   ``cornet.pose.depth_restart``), each kept where a restart scores better and its corners do
-   not object; the suppression of step 7 then runs again.
+   each with the next best distinct poses of its instance (``depth_restart_per_instance`` in
+   all), are refined against the image again from nearer along their rays
+   (``depth_restarts``, ``cornet.pose.depth_restart``), each kept where a restart scores
+   better and its corners do not object; the suppression of step 7 then runs again.
 """
 
 from __future__ import annotations
@@ -136,6 +137,13 @@ class PoseSettings:
     # poses lie too far, and the edges hardly pull them nearer.
     depth_restarts: tuple[float, ...] = (0.8, 0.87, 0.94)
     depth_restart_top: int = 1
+    # The best-ranked distinct poses of each restarted instance (silhouettes overlapping by
+    # more than nms_iou) restarted, not its best alone: a wrong pose the image refined far
+    # may lead an instance whose true pose only a restart brings home. bench/single_object.py
+    # (the tracing harness): 1 found 179 of its 240 scenes, 2 and 3 182 (the same; none
+    # lost), 5 183; the restarts took 0.22 s a search with 2 against 0.12–0.18 s with 1 and
+    # 0.27 s with 3 (bench/pose.py's 30 × 40).
+    depth_restart_per_instance: int = 2
     image_refine: ImageRefineSettings = field(default_factory=ImageRefineSettings)
     # The relabellings of a detection tried ("cyclic": I, Σ1, Σ2; "any": the mirrored ones
     # too, for a detector that was trained to label corners in either handedness).
@@ -156,6 +164,9 @@ class PoseSettings:
             raise CornetError(f"seed_min_convex_edges: a corner has 0 to 3 convex edges, got {count}")
         if not self.score_exponent >= 0:
             raise CornetError(f"score_exponent must be 0 or more, got {self.score_exponent}")
+        if self.depth_restart_per_instance < 1:
+            count = self.depth_restart_per_instance
+            raise CornetError(f"depth_restart_per_instance: at least the instance's best pose, got {count}")
         if not self.separation_exponent >= 0:
             raise CornetError(f"separation_exponent must be 0 or more, got {self.separation_exponent}")
 
@@ -168,7 +179,7 @@ class PoseSettings:
         scored, 12 refined against the image) and one pass of the image refinement's rounds
         (``ImageRefineSettings.passes``): several times faster (bench/pose.py), and finds
         fewer among false detections (bench/single_object.py: these budgets found 43% of its
-        240 scenes before the ranking by colour separation, the defaults 74.6%)."""
+        240 scenes before the ranking by colour separation, the defaults 75.8%)."""
         return replace(self, max_refined=256, max_scored=32, image_refine_top=12,
                        image_refine=replace(self.image_refine, passes=1))  # fmt: skip
 
@@ -307,14 +318,15 @@ def _distinct_best(poses: list[Pose], ranking: np.ndarray, count: int, angle_deg
     for k in np.argsort(-ranking, kind="stable"):
         if len(chosen) >= count:
             break
-        near = [
-            np.degrees(rotation_angle(poses[k].R, poses[c].R)) < angle_deg
-            and np.linalg.norm(poses[k].t - poses[c].t) < distance
-            for c in chosen
-        ]
-        if not any(near):
+        if not any(_near(poses[k], poses[c], angle_deg, distance) for c in chosen):
             chosen.append(int(k))
     return np.array(chosen, int)
+
+
+def _near(a: Pose, b: Pose, angle_deg: float, distance: float) -> bool:
+    """Whether poses ``a`` and ``b`` are within ``angle_deg`` of rotation and ``distance`` (mm)
+    of translation of each other."""
+    return bool(np.degrees(rotation_angle(a.R, b.R)) < angle_deg and np.linalg.norm(a.t - b.t) < distance)
 
 
 def _one_per_instance(
@@ -346,6 +358,25 @@ def _one_per_instance(
                 best = min(tied, key=lambda j: (corner_cost(j), -ranking[j]))
         chosen.append(best)
     return chosen
+
+
+def _instance_members(
+    k: int, poses: list[Pose], ranking: np.ndarray, masks: np.ndarray, settings: PoseSettings, diameter: float
+) -> list[int]:
+    """Pose ``k`` and the best-ranked others (by ``ranking`` (N,)) whose silhouettes ``masks``
+    (N, h, w) overlap its own by more than ``settings.nms_iou``, each farther than the
+    clustering's (angle, distance) from the ones before: ``settings.depth_restart_per_instance``
+    in all."""
+    group = [k]
+    for j in np.argsort(-ranking, kind="stable"):
+        if len(group) >= settings.depth_restart_per_instance:
+            break
+        if j == k or mask_iou(masks[j], masks[k]) <= settings.nms_iou:
+            continue
+        reach = (settings.cluster_angle_deg, settings.cluster_distance * diameter)
+        if not any(_near(poses[j], poses[c], *reach) for c in group):
+            group.append(int(j))
+    return group
 
 
 def seed_corners(corners: Corners, min_convex_edges: int) -> np.ndarray:
@@ -549,6 +580,9 @@ def estimate_poses(
         # and may rank below a wrong one: the best ranked without the separation restart too.
         plain = _one_per_instance(scores * discount, full_masks, settings, fit)[: settings.depth_restart_top]
         restarted += [k for k in plain if k not in restarted]
+    if restarted and settings.depth_restarts and settings.depth_restart_per_instance > 1:
+        members = [j for k in restarted for j in _instance_members(k, poses, ranking, full_masks, settings, diameter)]
+        restarted = list(dict.fromkeys(restarted + members))
     if restarted and settings.depth_restarts:
         moved_poses, scores[restarted], moved = restart_in_depth(
             model, [poses[k] for k in restarted], scores[restarted], image, gradient, camera,
