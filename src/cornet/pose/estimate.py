@@ -142,7 +142,8 @@ class PoseSettings:
     # may lead an instance whose true pose only a restart brings home. bench/single_object.py
     # (the tracing harness): 1 found 179 of its 240 scenes, 2 and 3 182 (the same; none
     # lost), 5 183; the restarts took 0.22 s a search with 2 against 0.12–0.18 s with 1 and
-    # 0.27 s with 3 (bench/pose.py's 30 × 40).
+    # 0.27 s with 3 (bench/pose.py's 30 × 40), and in make demo's crowded scene 2 cost 10–25%
+    # of the search.
     depth_restart_per_instance: int = 2
     image_refine: ImageRefineSettings = field(default_factory=ImageRefineSettings)
     # The relabellings of a detection tried ("cyclic": I, Σ1, Σ2; "any": the mirrored ones
