@@ -369,12 +369,12 @@ def _instance_members(
     clustering's (angle, distance) from the ones before: ``settings.depth_restart_per_instance``
     in all."""
     group = [k]
+    reach = (settings.cluster_angle_deg, settings.cluster_distance * diameter)
     for j in np.argsort(-ranking, kind="stable"):
         if len(group) >= settings.depth_restart_per_instance:
             break
         if j == k or mask_iou(masks[j], masks[k]) <= settings.nms_iou:
             continue
-        reach = (settings.cluster_angle_deg, settings.cluster_distance * diameter)
         if not any(_near(poses[j], poses[c], *reach) for c in group):
             group.append(int(j))
     return group
