@@ -204,7 +204,7 @@ def test_estimate_lets_the_image_overrule_the_corners_by_the_margin_told_or_neve
                                         "--image-overrules-corners-by", "0.35"])  # fmt: skip
     assert estimate_settings(parsed, {}, None).image_refine.image_overrules_corners_by == 0.35
     assert margin(image_overrules_corners_by="None") is None
-    for bad in ("-0.1", "much", "nan"):
+    for bad in ("-0.1", "much", "nan", "inf"):
         with pytest.raises(CornetError, match=r"--image-overrules-corners-by"):
             margin(image_overrules_corners_by=bad)
 

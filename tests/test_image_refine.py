@@ -247,9 +247,10 @@ def test_refinement_passes_below_one_are_refused():
         ImageRefineSettings(passes=0)
 
 
-def test_a_negative_margin_for_the_image_to_overrule_the_corners_is_refused():
-    with pytest.raises(CornetError, match="image_overrules_corners_by must be 0 or more"):
-        ImageRefineSettings(image_overrules_corners_by=-0.1)
+@pytest.mark.parametrize("margin", [-0.1, float("nan"), float("inf")])
+def test_a_negative_or_non_finite_margin_for_the_image_to_overrule_the_corners_is_refused(margin):
+    with pytest.raises(CornetError, match="image_overrules_corners_by must be 0 or more and finite"):
+        ImageRefineSettings(image_overrules_corners_by=margin)
 
 
 def test_refinement_never_turns_a_correct_pose_into_a_wrong_one(tless_models):

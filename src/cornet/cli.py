@@ -777,21 +777,22 @@ def estimate_settings(args, detections_file: dict | None, detector) -> PoseSetti
             raise CornetError(f"--score-exponent: {error}") from None
     if args.image_overrules_corners_by is not None:
         margin = _overrule_margin(args.image_overrules_corners_by)
-        settings = replace(settings, image_refine=replace(settings.image_refine, image_overrules_corners_by=margin))
+        try:
+            overruling = replace(settings.image_refine, image_overrules_corners_by=margin)
+        except CornetError as error:  # ImageRefineSettings checks it; the message names the option
+            raise CornetError(f"--image-overrules-corners-by: {error}") from None
+        settings = replace(settings, image_refine=overruling)
     return replace(settings, max_results=args.max_poses)
 
 
 def _overrule_margin(text: str) -> float | None:
-    """``--image-overrules-corners-by``: a score margin of 0 or more, or `none`."""
+    """``--image-overrules-corners-by``: a number (ImageRefineSettings checks its range), or `none`."""
     if text.strip().lower() == "none":
         return None
     try:
-        margin = float(text)
+        return float(text)
     except ValueError:
         raise CornetError(f"--image-overrules-corners-by: a score margin (0 or more) or `none`, got {text!r}") from None
-    if not (math.isfinite(margin) and margin >= 0):
-        raise CornetError(f"--image-overrules-corners-by: the margin must be 0 or more, got {text}")
-    return margin
 
 
 def _run_estimate(args) -> int:

@@ -126,10 +126,10 @@ class ImageRefineSettings:
     def __post_init__(self) -> None:
         if self.passes < 1:
             raise CornetError(f"ImageRefineSettings.passes must be 1 or more, got {self.passes}")
-        if self.image_overrules_corners_by is not None and self.image_overrules_corners_by < 0:
+        margin = self.image_overrules_corners_by
+        if margin is not None and not 0 <= margin < np.inf:  # NaN too
             raise CornetError(
-                f"ImageRefineSettings.image_overrules_corners_by must be 0 or more (or None), "
-                f"got {self.image_overrules_corners_by}"
+                f"ImageRefineSettings.image_overrules_corners_by must be 0 or more and finite (or None), got {margin}"
             )
 
     @property
