@@ -3,7 +3,7 @@
     python bench/single_object.py [--scenes 12] [--first-scene 0] [--checkpoint PT] [--refiner PT]
                                   [--score-threshold 0.3] [--label-orders cyclic|any]
                                   [--seed-min-convex-edges K] [--score-exponent G]
-                                  [--separation-exponent E]
+                                  [--separation-exponent E] [--mirrored-search]
 
 For each of the T-LESS objects 7, 8, 20, 26, 29 (never seen in training), renders
 ``--scenes`` scenes with that object alone on a textured plane (no clutter, no occlusion,
@@ -68,6 +68,10 @@ def main() -> None:
     parser.add_argument(
         "--separation-exponent", type=float, help="PoseSettings.separation_exponent (default: the search's)"
     )
+    parser.add_argument(
+        "--mirrored-search", action=argparse.BooleanOptionalAction,
+        help="PoseSettings.mirrored_search (default: the search's)",
+    )  # fmt: skip
     args = parser.parse_args()
     warnings.simplefilter("ignore", MeshWarning)
     detector = Detector(args.checkpoint, score_threshold=args.score_threshold, refiner=args.refiner)
@@ -78,7 +82,10 @@ def main() -> None:
         settings = replace(settings, score_exponent=args.score_exponent)
     if args.separation_exponent is not None:
         settings = replace(settings, separation_exponent=args.separation_exponent)
-    print(f"pose search tries the {settings.label_orders} orders")
+    if args.mirrored_search is not None:
+        settings = replace(settings, mirrored_search=args.mirrored_search)
+    mirrored = ", and the mirrored ones in a second search" if settings.mirrored_search else ""
+    print(f"pose search tries the {settings.label_orders} orders{mirrored}")
     print(f"{'object':>6} {'found':>6} {'ceiling':>7} {'corner recall':>13} {'point error px':>14}")
     totals = np.zeros(4)
     all_errors: list[float] = []

@@ -142,7 +142,8 @@ def test_eval_help_shows_percent_signs_once(capsys):
 
 def _estimate_args(**options) -> argparse.Namespace:
     defaults = {"detections": "detections.json", "corner_noise": None, "max_poses": 5, "refine_top": None,
-                "score_exponent": None, "fast": False, "image_overrules_corners_by": None}  # fmt: skip
+                "score_exponent": None, "fast": False, "image_overrules_corners_by": None,
+                "mirrored_search": None}  # fmt: skip
     return argparse.Namespace(**{**defaults, **options})
 
 
@@ -190,6 +191,16 @@ def test_estimate_weighs_the_detections_by_their_scores_only_when_told_and_refus
     assert estimate_settings(parsed, {}, None).score_exponent == 1.0
     with pytest.raises(CornetError, match=r"--score-exponent.*-0.5"):
         estimate_settings(_estimate_args(score_exponent=-0.5), {}, None)
+
+
+def test_estimate_searches_the_mirrored_orders_too_when_told_and_leaves_the_default_otherwise():
+    from cornet.cli import estimate_settings
+    from cornet.pose import PoseSettings
+
+    assert estimate_settings(_estimate_args(), {}, None).mirrored_search == PoseSettings().mirrored_search
+    command = ["estimate", "--model", "m.ply", "--image", "i.png", "--camera", "c.json"]
+    for flag, wanted in (("--mirrored-search", True), ("--no-mirrored-search", False)):
+        assert estimate_settings(build_parser().parse_args([*command, flag]), {}, None).mirrored_search is wanted
 
 
 def test_estimate_lets_the_image_overrule_the_corners_by_the_margin_told_or_never_and_refuses_a_bad_margin():

@@ -275,3 +275,20 @@ def test_a_run_resumed_with_another_jitter_is_refused(tmp_path):
     assert list(read_progress(plain)) == [(3, 0)]
     with pytest.raises(InputError, match="this run has"):
         read_progress(plain, DetectionJitter(0.01, 1))
+
+
+def test_a_run_resumed_with_the_mirrored_search_told_otherwise_is_refused(tmp_path):
+    import json
+
+    from cornet.eval.run import read_progress
+
+    log = tmp_path / "estimates.jsonl"
+    log.write_text(json.dumps({"scene_id": 2, "im_id": 5, "estimates": [], "mirrored_search": True}) + "\n")
+    assert list(read_progress(log, mirrored_search=True)) == [(2, 5)]
+    with pytest.raises(InputError, match=r"estimates\.jsonl: written with mirrored_search True, this run has False"):
+        read_progress(log)
+    plain = tmp_path / "plain.jsonl"
+    plain.write_text(json.dumps({"scene_id": 3, "im_id": 0, "estimates": []}) + "\n")  # written before the option
+    assert list(read_progress(plain)) == [(3, 0)]
+    with pytest.raises(InputError, match="mirrored_search False, this run has True"):
+        read_progress(plain, mirrored_search=True)

@@ -12,7 +12,14 @@ from cornet.eval.metrics import add_symmetric
 from cornet.geometry import Camera, GeometryError, Pose, axis_angle_to_matrix, project, random_rotation, rotation_angle
 from cornet.parts import pocket_block
 from cornet.pose import PoseSettings, estimate_poses
-from cornet.pose.estimate import StageTimes, _instance_members, _one_per_instance, seed_corners
+from cornet.pose.estimate import (
+    PoseHypothesis,
+    StageTimes,
+    _instance_members,
+    _merge_searches,
+    _one_per_instance,
+    seed_corners,
+)
 from cornet.pose.image_refine import ImageRefineSettings, apex_cost
 from cornet.pose.ransac import (
     Hypotheses,
@@ -163,6 +170,50 @@ def test_detections_in_mirrored_orders_are_explained_when_the_search_tries_all_s
     assert found["any"].inliers >= len(true) - 1
     # Measured: the cyclic search's best pose explains 7 of the 12 and lies 20% of the diameter off.
     assert found["cyclic"] is None or _add(model, found["cyclic"].pose, pose) > 0.05 * model.diameter
+
+
+def test_a_cyclic_search_with_the_mirrored_search_beside_it_finds_what_only_the_mirrored_orders_explain(tless_models):
+    # The scene above: the cyclic search alone ends 20% of the diameter off.
+    model = tless_models[8]
+    corners = extract_corners(model)
+    rng = np.random.default_rng(21)
+    pose = _random_pose(rng)
+    image = _scene(model, pose, rng).rgb
+    true = _visible_detections(model, corners, pose, rng, noise=0.5, count=12, mirrored=1.0)
+    detected = rng.permutation(np.concatenate([true, _outliers(rng, len(true))]))
+    times = {}
+    for name, settings in {
+        "cyclic": PoseSettings(spacing=SPACING),
+        "any": PoseSettings(spacing=SPACING, label_orders="any"),
+        "both": PoseSettings(spacing=SPACING, mirrored_search=True),
+    }.items():
+        times[name] = StageTimes()
+        results = estimate_poses(model, corners, detected, image, CAMERA, settings, times[name])
+        if name == "both":
+            assert results and _add(model, results[0].pose, pose) < 0.02 * model.diameter
+            confidences = [h.confidence for h in results]
+            assert confidences == sorted(confidences, reverse=True)
+    # The two searches' work is counted together.
+    hypotheses = {name: stage_times.counts["hypotheses"] for name, stage_times in times.items()}
+    assert hypotheses["both"] == hypotheses["cyclic"] + hypotheses["any"]
+    assert times["both"].pnp > 0 and times["both"].total > times["cyclic"].total
+
+
+def test_merged_searches_keep_each_instance_once_the_most_confident_pose_of_it():
+    model = pocket_block().model
+    left = Pose(np.eye(3), np.array([-80.0, 0.0, 700.0]))
+    right = Pose(np.eye(3), np.array([80.0, 0.0, 700.0]))
+    beside_left = Pose(axis_angle_to_matrix(np.array([0.0, 0.0, 1.0]), np.radians(4.0)), left.t + [2.0, 0.0, 0.0])
+
+    def result(pose: Pose, confidence: float) -> PoseHypothesis:
+        return PoseHypothesis(pose, confidence, 1.0, confidence, 3, np.arange(3), np.arange(3))
+
+    image = np.zeros((CAMERA.height, CAMERA.width, 3), np.uint8)
+    first = [result(left, 0.6), result(right, 0.3)]
+    second = [result(beside_left, 0.7)]
+    merged = _merge_searches(model, first + second, image, CAMERA, PoseSettings(spacing=SPACING), None)
+    assert [h.confidence for h in merged] == [0.7, 0.3]  # the left instance once, by its best pose
+    assert _merge_searches(model, [], image, CAMERA, PoseSettings(spacing=SPACING), None) == []
 
 
 def test_the_first_poses_come_from_corners_with_enough_convex_edges_or_from_all_where_none_has():

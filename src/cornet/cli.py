@@ -714,6 +714,14 @@ def _add_estimate(sub) -> None:
         "objects in clutter)",
     )
     p.add_argument(
+        "--mirrored-search",
+        action=argparse.BooleanOptionalAction,
+        help="search a second time with the mirrored relabellings of the detections tried too, and merge the two "
+        "searches' poses by confidence: finds more where the detector reads corners in a mirrored order, at about "
+        "two and a half times the search's time (default: PoseSettings.mirrored_search; no effect for a detector "
+        "trained on all six orders)",
+    )
+    p.add_argument(
         "--image-overrules-corners-by",
         metavar="MARGIN",
         help="a refinement against the image whose gradient score beats its start's by more than this is kept "
@@ -743,7 +751,7 @@ def estimate_settings(args, detections_file: dict | None, detector) -> PoseSetti
     """The pose search's settings for ``cornet estimate``: the detector's (or the detections
     file's) spacing and label orders, its corners' noise (``--corner-noise`` first, then the
     file's ``corner_noise_px``), ``--max-poses``, ``--fast`` then ``--refine-top``, ``--score-exponent``,
-    ``--image-overrules-corners-by``."""
+    ``--mirrored-search``, ``--image-overrules-corners-by``."""
     from dataclasses import replace
 
     from cornet.corners import LABEL_ORDERS
@@ -775,6 +783,8 @@ def estimate_settings(args, detections_file: dict | None, detector) -> PoseSetti
             settings = replace(settings, score_exponent=args.score_exponent)
         except CornetError as error:  # PoseSettings checks it; the message names the option
             raise CornetError(f"--score-exponent: {error}") from None
+    if args.mirrored_search is not None:
+        settings = replace(settings, mirrored_search=args.mirrored_search)
     if args.image_overrules_corners_by is not None:
         margin = _overrule_margin(args.image_overrules_corners_by)
         try:
@@ -915,6 +925,12 @@ def _add_eval(sub) -> None:
         "another --out)",
     )
     p.add_argument("--jitter-seed", type=int, default=1, help="seed of --jitter-px's noise (default: %(default)s)")
+    p.add_argument(
+        "--mirrored-search",
+        action="store_true",
+        help="the pose search with a second search of the detections' mirrored orders beside it (PoseSettings."
+        "mirrored_search; see cornet estimate --help): a run of its own, another --out",
+    )
     _add_workers(p)
     p.add_argument("--overlays", type=int, default=3, help="overlay images per target (default: %(default)s)")
     p.add_argument("--min-visib", type=float, default=0.1, help="skip instances less visible (default: %(default)s)")
@@ -964,7 +980,7 @@ def _run_eval(args) -> int:
             jitter = DetectionJitter(args.jitter_px, args.jitter_seed)
         entries = run_evaluation(
             dataset, tasks, out, args.checkpoint, args.workers, args.device, runtime=args.runtime, ray=args.ray,
-            refiner=args.refiner, jitter=jitter,
+            refiner=args.refiner, jitter=jitter, mirrored_search=args.mirrored_search,
         )
         estimates = estimates_of(entries)
         csv_path = write_results(out / f"cornet_{dataset.root.name}-{args.split}.csv", estimates)

@@ -11,7 +11,7 @@ import json
 import os
 import time
 from collections import defaultdict
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -109,9 +109,12 @@ def evaluated_images(tasks: list[ImageTask]) -> dict[int, list[int]]:
     return dict(images)
 
 
-def read_progress(path: Path, jitter: DetectionJitter | None = None) -> dict[tuple[int, int], dict]:
+def read_progress(
+    path: Path, jitter: DetectionJitter | None = None, mirrored_search: bool = False
+) -> dict[tuple[int, int], dict]:
     """The finished images of ``path`` (an estimates.jsonl); refuses a file written with another
-    ``jitter``, whose images a resumed run would mix with its own."""
+    ``jitter`` or another ``mirrored_search`` (``PoseSettings``), whose images a resumed run
+    would mix with its own."""
     done = {}
     wanted = jitter.to_json() if jitter else None
     if path.exists():
@@ -124,6 +127,11 @@ def read_progress(path: Path, jitter: DetectionJitter | None = None) -> dict[tup
                 raise InputError(
                     f"{path}: written with detection jitter {entry.get('jitter')}, this run has {wanted}; "
                     f"use another --out"
+                )
+            if entry.get("mirrored_search", False) != mirrored_search:  # files before the option had none
+                raise InputError(
+                    f"{path}: written with mirrored_search {entry.get('mirrored_search', False)}, this run has "
+                    f"{mirrored_search}; use another --out"
                 )
             done[(entry["scene_id"], entry["im_id"])] = entry
     return done
@@ -143,7 +151,7 @@ _STATE: dict = {}
 
 def _init_worker(
     root: str, split: str, checkpoint: str | None, obj_ids: tuple[int, ...], device: str, runtime: str,
-    refiner: str | None = None, jitter: DetectionJitter | None = None,
+    refiner: str | None = None, jitter: DetectionJitter | None = None, mirrored_search: bool = False,
 ) -> None:
     import warnings
 
@@ -151,6 +159,7 @@ def _init_worker(
 
     from cornet.detector.infer import Detector
     from cornet.pipeline import Target
+    from cornet.pose import PoseSettings
 
     warnings.simplefilter("ignore")
     torch.set_num_threads(1)  # one core per worker
@@ -159,6 +168,7 @@ def _init_worker(
     _STATE["detector"] = Detector(checkpoint, device, runtime=runtime, refiner=refiner)
     _STATE["targets"] = {i: Target.from_model(i, dataset.model(i)) for i in obj_ids}
     _STATE["jitter"] = jitter
+    _STATE["settings"] = replace(PoseSettings.for_detector(_STATE["detector"]), mirrored_search=mirrored_search)
 
 
 def _run_task(task: ImageTask) -> dict:
@@ -167,14 +177,14 @@ def _run_task(task: ImageTask) -> dict:
     record = _STATE["dataset"].image(task.scene_id, task.im_id)
     image = record.rgb()
     targets = [_STATE["targets"][i] for i in task.obj_ids]
-    detector, jitter = _STATE["detector"], _STATE["jitter"]
+    detector, jitter, settings = _STATE["detector"], _STATE["jitter"], _STATE["settings"]
     if jitter is None:
-        result = run_image(image, record.camera, targets, detector)
+        result = run_image(image, record.camera, targets, detector, settings=settings)
     else:
         start = time.perf_counter()
         detections = jitter.apply(detector.detect(image), task.scene_id, task.im_id)
         detection_seconds = time.perf_counter() - start
-        result = run_image(image, record.camera, targets, detector, detections)
+        result = run_image(image, record.camera, targets, detector, detections, settings)
         result.detection_seconds = detection_seconds  # run_image times only the detection it runs
     estimates = [
         {
@@ -196,6 +206,7 @@ def _run_task(task: ImageTask) -> dict:
         "detections": len(result.detections),
         "estimates": estimates,
         "jitter": jitter.to_json() if jitter else None,
+        "mirrored_search": settings.mirrored_search,
     }
 
 
@@ -211,13 +222,15 @@ def run_evaluation(
     ray: str | None = None,
     refiner: str | None = None,
     jitter: DetectionJitter | None = None,
+    mirrored_search: bool = False,
 ) -> list[dict]:
     """Process every task not yet in OUT/estimates.jsonl, in ``workers`` processes or on the
     Ray cluster ``ray`` (``cornet.parallel.run_tasks``), the detections moved by ``jitter`` if
-    given; returns all entries of the tasks."""
+    given, the pose search with ``PoseSettings.mirrored_search`` as told; returns all entries
+    of the tasks."""
     out.mkdir(parents=True, exist_ok=True)
     log = out / "estimates.jsonl"
-    done = read_progress(log, jitter)
+    done = read_progress(log, jitter, mirrored_search)
     pending = [t for t in tasks if (t.scene_id, t.im_id) not in done]
     obj_ids = tuple(sorted({o for t in tasks for o in t.obj_ids}))
     if runtime == "onnx" and pending and not str(checkpoint or "").endswith(".onnx"):
@@ -228,7 +241,8 @@ def run_evaluation(
     # Absolute paths: a Ray worker does not start in this directory.
     checkpoint = str(Path(checkpoint).resolve()) if checkpoint else None
     refiner = str(Path(refiner).resolve()) if refiner else None
-    init = (str(Path(dataset.root).resolve()), dataset.split, checkpoint, obj_ids, device, runtime, refiner, jitter)
+    init = (str(Path(dataset.root).resolve()), dataset.split, checkpoint, obj_ids, device, runtime, refiner, jitter,
+            mirrored_search)  # fmt: skip
     bar = None
     if progress:
         from tqdm import tqdm

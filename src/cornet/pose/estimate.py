@@ -31,13 +31,17 @@
    all), are refined against the image again from nearer along their rays
    (``depth_restarts``, ``cornet.pose.depth_restart``), each kept where a restart scores
    better and its corners do not object; the suppression of step 7 then runs again.
+
+With ``mirrored_search``, a cyclic search is followed by a second one under all six
+relabellings (``label_orders`` "any"), and the two searches' results are ranked by confidence
+and suppressed as in step 7: each reaches poses the other misses.
 """
 
 from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field, fields, replace
 
 import numpy as np
 
@@ -145,6 +149,14 @@ class PoseSettings:
     # 0.27 s with 3 (bench/pose.py's 30 × 40), and in make demo's crowded scene 2 cost 10–25%
     # of the search.
     depth_restart_per_instance: int = 2
+    # A second search that tries the mirrored relabellings too (label_orders "any"), its
+    # results merged with the first's by confidence, each instance once: the shipped detector
+    # reads a quarter of the corners it finds in a mirrored order, and which poses a search
+    # reaches among false detections depends on which of them it counts as inliers.
+    # bench/single_object.py (the tracing harness): 202 of its 240 scenes against 182, the
+    # second search alone 175; 4.3 s a search for the second against 2.9 s for the first.
+    # For a cyclic detector only (an "any" detector's one search tries them already).
+    mirrored_search: bool = False
     image_refine: ImageRefineSettings = field(default_factory=ImageRefineSettings)
     # The relabellings of a detection tried ("cyclic": I, Σ1, Σ2; "any": the mirrored ones
     # too, for a detector that was trained to label corners in either handedness).
@@ -234,6 +246,14 @@ class StageTimes:
     @property
     def total(self) -> float:
         return self.pnp + self.inliers + self.refinement + self.scoring + self.image_refinement + self.depth_restart
+
+    def add(self, other: StageTimes) -> None:
+        """Adds ``other``'s seconds and counts to these (a second search of the same image)."""
+        for stage in fields(self):
+            if stage.name != "counts":
+                setattr(self, stage.name, getattr(self, stage.name) + getattr(other, stage.name))
+        for name, count in other.counts.items():
+            self.counts[name] = self.counts.get(name, 0) + count
 
 
 def _check_detections(points: np.ndarray) -> np.ndarray:
@@ -398,7 +418,7 @@ def estimate_poses(
     image_gradient: np.ndarray | None = None,
     detection_scores: np.ndarray | None = None,
 ) -> list[PoseHypothesis]:
-    """Poses of ``model`` in ``image``, best first.
+    """Poses of ``model`` in ``image``, best first (one search, or two merged: ``settings.mirrored_search``).
 
     Args:
         model: the CAD model (mm).
@@ -413,6 +433,58 @@ def estimate_poses(
         detection_scores: (D,) the detector's scores in [0, 1], weighing each detection by
             ``settings.score_exponent``; None: all alike.
     """
+    times = times if times is not None else StageTimes()
+    twice = settings.mirrored_search and settings.label_orders != "any"
+    if twice and image_gradient is None and len(corners) and len(detected_points):
+        camera.check_image(image)
+        image_gradient = image_gradients(image)  # once for both searches and the merge
+    results = _search(model, corners, detected_points, image, camera, settings, times, image_gradient,
+                      detection_scores)  # fmt: skip
+    if not twice:
+        return results
+    mirrored = replace(settings, label_orders="any", mirrored_search=False)
+    second_times = StageTimes()
+    second = _search(model, corners, detected_points, image, camera, mirrored, second_times, image_gradient,
+                     detection_scores)  # fmt: skip
+    times.add(second_times)
+    start = time.perf_counter()
+    merged = _merge_searches(model, results + second, image, camera, settings, image_gradient)
+    times.scoring += time.perf_counter() - start
+    return merged
+
+
+def _merge_searches(
+    model: CadModel,
+    results: list[PoseHypothesis],
+    image: np.ndarray,
+    camera: Camera,
+    settings: PoseSettings,
+    image_gradient: np.ndarray | None,
+) -> list[PoseHypothesis]:
+    """The results of several searches ranked by confidence, each instance once (the
+    suppression of step 7, by the silhouettes of the results' renderings)."""
+    if not results:
+        return []
+    scoring_model = model.simplified(settings.score_mesh_cell * model.diameter)
+    _, masks, windows = score_poses(scoring_model, [h.pose for h in results], image, camera, settings.score_crop,
+                                    settings.orientation_score, image_gradient)  # fmt: skip
+    confidence = np.array([h.confidence for h in results])
+    chosen = _one_per_instance(confidence, masks_in_image(masks, windows, camera), settings, None)
+    return [results[k] for k in chosen]
+
+
+def _search(
+    model: CadModel,
+    corners: Corners,
+    detected_points: np.ndarray,
+    image: np.ndarray,
+    camera: Camera,
+    settings: PoseSettings,
+    times: StageTimes,
+    image_gradient: np.ndarray | None,
+    detection_scores: np.ndarray | None,
+) -> list[PoseHypothesis]:
+    """One search of the steps above, under ``settings.label_orders``."""
     if len(corners) == 0:
         raise CornetError(
             f"{model.name}: the model has no corners; CorNet estimates poses from 3D corners "
@@ -421,7 +493,6 @@ def estimate_poses(
     camera.check_image(image)
     detected = _check_detections(detected_points)
     detection_weights = _detection_weights(detection_scores, len(detected), settings.score_exponent)
-    times = times if times is not None else StageTimes()
     if len(detected) == 0:
         return []
 
