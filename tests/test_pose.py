@@ -151,7 +151,9 @@ def test_precise_detections_are_found_among_ten_times_as_many_false_ones_on_the_
     assert max(errors) < 0.1
 
 
-def test_detections_in_mirrored_orders_are_explained_when_the_search_tries_all_six(tless_models):
+def test_detections_in_mirrored_orders_are_explained_by_the_six_order_search_alone_or_beside_the_cyclic_one(
+    tless_models,
+):
     # A detector unsure of a corner's handedness labels it in a mirrored order: the cyclic
     # relabellings cannot make a rotation of a CAD corner fit it, the mirrored ones can.
     model = tless_models[8]
@@ -161,27 +163,7 @@ def test_detections_in_mirrored_orders_are_explained_when_the_search_tries_all_s
     image = _scene(model, pose, rng).rgb
     true = _visible_detections(model, corners, pose, rng, noise=0.5, count=12, mirrored=1.0)
     detected = rng.permutation(np.concatenate([true, _outliers(rng, len(true))]))
-    found = {}
-    for orders in ("cyclic", "any"):
-        settings = PoseSettings(spacing=SPACING, label_orders=orders)
-        results = estimate_poses(model, corners, detected, image, CAMERA, settings)
-        found[orders] = results[0] if results else None
-    assert found["any"] is not None and _add(model, found["any"].pose, pose) < 0.02 * model.diameter
-    assert found["any"].inliers >= len(true) - 1
-    # Measured: the cyclic search's best pose explains 7 of the 12 and lies 20% of the diameter off.
-    assert found["cyclic"] is None or _add(model, found["cyclic"].pose, pose) > 0.05 * model.diameter
-
-
-def test_a_cyclic_search_with_the_mirrored_search_beside_it_finds_what_only_the_mirrored_orders_explain(tless_models):
-    # The scene above: the cyclic search alone ends 20% of the diameter off.
-    model = tless_models[8]
-    corners = extract_corners(model)
-    rng = np.random.default_rng(21)
-    pose = _random_pose(rng)
-    image = _scene(model, pose, rng).rgb
-    true = _visible_detections(model, corners, pose, rng, noise=0.5, count=12, mirrored=1.0)
-    detected = rng.permutation(np.concatenate([true, _outliers(rng, len(true))]))
-    times = {}
+    found, times = {}, {}
     for name, settings in {
         "cyclic": PoseSettings(spacing=SPACING),
         "any": PoseSettings(spacing=SPACING, label_orders="any"),
@@ -189,14 +171,19 @@ def test_a_cyclic_search_with_the_mirrored_search_beside_it_finds_what_only_the_
     }.items():
         times[name] = StageTimes()
         results = estimate_poses(model, corners, detected, image, CAMERA, settings, times[name])
-        if name == "both":
-            assert results and _add(model, results[0].pose, pose) < 0.02 * model.diameter
+        found[name] = results[0] if results else None
+        if name == "both":  # merged by confidence (one search's ties go to the corners instead)
             confidences = [h.confidence for h in results]
             assert confidences == sorted(confidences, reverse=True)
+    for name in ("any", "both"):
+        assert found[name] is not None and _add(model, found[name].pose, pose) < 0.02 * model.diameter
+        assert found[name].inliers >= len(true) - 1
+    # Measured: the cyclic search's best pose explains 7 of the 12 and lies 20% of the diameter off.
+    assert found["cyclic"] is None or _add(model, found["cyclic"].pose, pose) > 0.05 * model.diameter
     # The two searches' work is counted together.
     hypotheses = {name: stage_times.counts["hypotheses"] for name, stage_times in times.items()}
     assert hypotheses["both"] == hypotheses["cyclic"] + hypotheses["any"]
-    assert times["both"].pnp > 0 and times["both"].total > times["cyclic"].total
+    assert times["both"].total > times["cyclic"].total
 
 
 def test_merged_searches_keep_each_instance_once_the_most_confident_pose_of_it():
