@@ -927,9 +927,9 @@ def _add_eval(sub) -> None:
     p.add_argument("--jitter-seed", type=int, default=1, help="seed of --jitter-px's noise (default: %(default)s)")
     p.add_argument(
         "--mirrored-search",
-        action="store_true",
-        help="the pose search with a second search of the detections' mirrored orders beside it (PoseSettings."
-        "mirrored_search; see cornet estimate --help): a run of its own, another --out",
+        action=argparse.BooleanOptionalAction,
+        help="the pose search with a second search of the detections' mirrored orders beside it (see cornet estimate "
+        "--help; default: PoseSettings.mirrored_search): a run of its own, another --out",
     )
     _add_workers(p)
     p.add_argument("--overlays", type=int, default=3, help="overlay images per target (default: %(default)s)")

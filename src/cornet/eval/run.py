@@ -222,12 +222,16 @@ def run_evaluation(
     ray: str | None = None,
     refiner: str | None = None,
     jitter: DetectionJitter | None = None,
-    mirrored_search: bool = False,
+    mirrored_search: bool | None = None,
 ) -> list[dict]:
     """Process every task not yet in OUT/estimates.jsonl, in ``workers`` processes or on the
     Ray cluster ``ray`` (``cornet.parallel.run_tasks``), the detections moved by ``jitter`` if
-    given, the pose search with ``PoseSettings.mirrored_search`` as told; returns all entries
-    of the tasks."""
+    given, the pose search with ``PoseSettings.mirrored_search`` as told (None: its default);
+    returns all entries of the tasks."""
+    if mirrored_search is None:
+        from cornet.pose import PoseSettings
+
+        mirrored_search = PoseSettings().mirrored_search
     out.mkdir(parents=True, exist_ok=True)
     log = out / "estimates.jsonl"
     done = read_progress(log, jitter, mirrored_search)
