@@ -1,15 +1,18 @@
 """Pose estimation cost on this CPU: 30 CAD corners × 40 detections, split by stage.
 
-    python bench/pose.py
+    python bench/pose.py [--fast] [--no-mirrored-search]
 
 The model is T-LESS object 26 (24 corners) with corners duplicated to reach 30 (a harder
 search: more look-alike corners); detections are 20 true projections (0.5 px noise, random
 orderings) and 20 outliers. Also reports a real model with its own corners (obj 7, 125).
+``--fast`` times ``PoseSettings.fast()``; ``--no-mirrored-search`` the cyclic search alone.
 """
 
 from __future__ import annotations
 
+import argparse
 import warnings
+from dataclasses import replace
 
 import numpy as np
 
@@ -37,12 +40,12 @@ def _case(model, corners: Corners, rng, true_count: int, outliers: int):
     return image, np.concatenate([true, fake])
 
 
-def run(label: str, model, corners: Corners, repeats: int = 5) -> None:
+def run(label: str, model, corners: Corners, settings: PoseSettings, repeats: int = 5) -> None:
     rng = np.random.default_rng(0)
     total = StageTimes()
     for _ in range(repeats):
         image, detections = _case(model, corners, rng, 20, 20)
-        estimate_poses(model, corners, detections, image, CAMERA, PoseSettings(), total)
+        estimate_poses(model, corners, detections, image, CAMERA, settings, total)
     parts = {k: getattr(total, k) / repeats for k in STAGES}
     print(
         f"{label}: {sum(parts.values()):.3f} s per object per image = "
@@ -51,6 +54,16 @@ def run(label: str, model, corners: Corners, repeats: int = 5) -> None:
 
 
 def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--fast", action="store_true", help="PoseSettings.fast(): the smaller budgets")
+    parser.add_argument(
+        "--mirrored-search", action=argparse.BooleanOptionalAction,
+        help="PoseSettings.mirrored_search (default: the search's, or off with --fast)",
+    )  # fmt: skip
+    args = parser.parse_args()
+    settings = PoseSettings().fast() if args.fast else PoseSettings()
+    if args.mirrored_search is not None:
+        settings = replace(settings, mirrored_search=args.mirrored_search)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         obj26, obj7 = load_mesh(tless_model_path(26)), load_mesh(tless_model_path(7))
@@ -58,8 +71,9 @@ def main() -> None:
     extra = np.arange(30) % len(corners26)
     thirty = corners26.subset(extra)
     get_renderer().render([], CAMERA)  # the GL context's start-up is not part of the cost
-    run(f"30 CAD corners x 40 detections (obj 26, {len(corners26)} corners + repeats)", obj26, thirty)
-    run("125 CAD corners x 40 detections (obj 7)", obj7, extract_corners(obj7))
+    print(f"mirrored search: {'on' if settings.mirrored_search else 'off'}{', fast' if args.fast else ''}")
+    run(f"30 CAD corners x 40 detections (obj 26, {len(corners26)} corners + repeats)", obj26, thirty, settings)
+    run("125 CAD corners x 40 detections (obj 7)", obj7, extract_corners(obj7), settings)
 
 
 if __name__ == "__main__":

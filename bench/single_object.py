@@ -3,7 +3,7 @@
     python bench/single_object.py [--scenes 12] [--first-scene 0] [--checkpoint PT] [--refiner PT]
                                   [--score-threshold 0.3] [--label-orders cyclic|any]
                                   [--seed-min-convex-edges K] [--score-exponent G]
-                                  [--separation-exponent E] [--mirrored-search]
+                                  [--separation-exponent E] [--no-mirrored-search]
 
 For each of the T-LESS objects 7, 8, 20, 26, 29 (never seen in training), renders
 ``--scenes`` scenes with that object alone on a textured plane (no clutter, no occlusion,

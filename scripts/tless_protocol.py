@@ -1,7 +1,7 @@
 """CorNet's T-LESS protocol (Table 1) on rendered test scenes, end to end.
 
     python scripts/tless_protocol.py --out results/protocol [--images 20] [--checkpoint PT] [--refiner PT] [--repeats 3]
-                                     [--mirrored-search]
+                                     [--no-mirrored-search]
 
 1. renders one test scene per T-LESS test scene of the paper (02 ... 15), with its target
    objects (7, 8, 20, 26, 29: never seen in training) among training objects and clutter,
@@ -40,8 +40,8 @@ def main() -> int:
     parser.add_argument("--checkpoint", help="detector checkpoint (default: the shipped one)")
     parser.add_argument("--refiner", help="point refiner checkpoint (cornet train-refiner; default: none)")
     parser.add_argument(
-        "--mirrored-search", action="store_true",
-        help="the pose search with its mirrored search beside it (cornet eval --mirrored-search)",
+        "--mirrored-search", action=argparse.BooleanOptionalAction,
+        help="the pose search with its mirrored search beside it (cornet eval --mirrored-search; default: on)",
     )  # fmt: skip
     parser.add_argument(
         "--repeats", type=int, default=1, help="evaluations, all but the first jittered (default: %(default)s)"
@@ -62,8 +62,8 @@ def main() -> int:
         command += ["--checkpoint", args.checkpoint]
     if args.refiner:
         command += ["--refiner", args.refiner]
-    if args.mirrored_search:
-        command += ["--mirrored-search"]
+    if args.mirrored_search is not None:
+        command += ["--mirrored-search" if args.mirrored_search else "--no-mirrored-search"]
     runs = [out] + [out / f"jitter_{k}" for k in range(1, args.repeats)]
     for k, run in enumerate(runs):
         jitter = ["--jitter-px", str(JITTER_PX), "--jitter-seed", str(k)] if k else []

@@ -193,14 +193,14 @@ def test_estimate_weighs_the_detections_by_their_scores_only_when_told_and_refus
         estimate_settings(_estimate_args(score_exponent=-0.5), {}, None)
 
 
-def test_estimate_searches_the_mirrored_orders_too_when_told_and_leaves_the_default_otherwise():
+def test_estimate_searches_the_mirrored_orders_too_by_default_and_not_with_fast_unless_told():
     from cornet.cli import estimate_settings
-    from cornet.pose import PoseSettings
 
-    assert estimate_settings(_estimate_args(), {}, None).mirrored_search == PoseSettings().mirrored_search
     command = ["estimate", "--model", "m.ply", "--image", "i.png", "--camera", "c.json"]
-    for flag, wanted in (("--mirrored-search", True), ("--no-mirrored-search", False)):
-        assert estimate_settings(build_parser().parse_args([*command, flag]), {}, None).mirrored_search is wanted
+    for flags, wanted in (([], True), (["--no-mirrored-search"], False), (["--fast"], False),
+                          (["--fast", "--mirrored-search"], True)):  # fmt: skip
+        settings = estimate_settings(build_parser().parse_args([*command, *flags]), {}, None)
+        assert settings.mirrored_search is wanted, flags
 
 
 def test_estimate_lets_the_image_overrule_the_corners_by_the_margin_told_or_never_and_refuses_a_bad_margin():

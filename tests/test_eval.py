@@ -290,5 +290,5 @@ def test_a_run_resumed_with_the_mirrored_search_told_otherwise_is_refused(tmp_pa
     plain = tmp_path / "plain.jsonl"
     plain.write_text(json.dumps({"scene_id": 3, "im_id": 0, "estimates": []}) + "\n")  # written before the option
     assert list(read_progress(plain)) == [(3, 0)]
-    with pytest.raises(InputError, match="mirrored_search False, this run has True"):
+    with pytest.raises(InputError, match=r"mirrored_search False, this run has True.*--no-mirrored-search to continue"):
         read_progress(plain, mirrored_search=True)

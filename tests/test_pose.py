@@ -165,9 +165,9 @@ def test_detections_in_mirrored_orders_are_explained_by_the_six_order_search_alo
     detected = rng.permutation(np.concatenate([true, _outliers(rng, len(true))]))
     found, times = {}, {}
     for name, settings in {
-        "cyclic": PoseSettings(spacing=SPACING),
+        "cyclic": PoseSettings(spacing=SPACING, mirrored_search=False),
         "any": PoseSettings(spacing=SPACING, label_orders="any"),
-        "both": PoseSettings(spacing=SPACING, mirrored_search=True),
+        "both": PoseSettings(spacing=SPACING),  # the default
     }.items():
         times[name] = StageTimes()
         results = estimate_poses(model, corners, detected, image, CAMERA, settings, times[name])
@@ -227,7 +227,7 @@ def test_poses_seeded_by_outer_corners_alone_still_count_the_inner_ones_as_inlie
     detected = noisy_detections(corners, facing, pose, CAMERA, SPACING, rng, 0.5, 0.5)
     image = _scene(model, pose, rng).rgb
     times = StageTimes()
-    settings = PoseSettings(spacing=SPACING, seed_min_convex_edges=2)
+    settings = PoseSettings(spacing=SPACING, seed_min_convex_edges=2, mirrored_search=False)  # one search's count
     results = estimate_poses(model, corners, detected, image, CAMERA, settings, times)
     assert times.counts["hypotheses"] <= seeding.sum() * len(detected) * 3
     assert _add(model, results[0].pose, pose) < 0.02 * model.diameter
@@ -531,8 +531,9 @@ def test_the_search_restarts_in_depth_the_leading_instances_best_distinct_poses_
         return restart_in_depth(model, poses, *args, **kwargs)
 
     monkeypatch.setattr(estimate, "restart_in_depth", recorded)
-    for count in (1, 3):
-        estimate_poses(model, corners, detected, image, CAMERA, PoseSettings(depth_restart_per_instance=count))
+    for count in (1, 3):  # one search each, one call of the restarts
+        settings = PoseSettings(depth_restart_per_instance=count, mirrored_search=False)
+        estimate_poses(model, corners, detected, image, CAMERA, settings)
     leaders, with_members = given
     assert len(leaders) in (1, 2)  # the best ranked with the colour separation, and without it
     assert len(leaders) < len(with_members) <= 3 * len(leaders)
@@ -641,14 +642,16 @@ def test_a_wrong_pose_explaining_more_corners_loses_to_the_true_one_once_the_col
     # The wrong pose's outline crosses the object and the plane's texture, and its gradient
     # score discounted by the share of corners it explains beats the true pose's; its
     # silhouette separates the colours far worse. The corners decide every refinement here
-    # (the image, let overrule them, brings the wrong pose home: the test below).
+    # (the image, let overrule them, brings the wrong pose home: the test below). One search's
+    # ranking: with the mirrored search beside it, the true pose wins here without the colours too.
     model = tless_models[26]
     corners = extract_corners(model)
     pose, image, detected = _precise_corners_of_a_wrong_pose(model, corners)
     corners_decide = ImageRefineSettings(image_overrules_corners_by=None)
     errors = {}
     for exponent in (0.0, 1.0):
-        settings = PoseSettings(spacing=SPACING, separation_exponent=exponent, image_refine=corners_decide)
+        settings = PoseSettings(spacing=SPACING, separation_exponent=exponent, image_refine=corners_decide,
+                                mirrored_search=False)  # fmt: skip
         best = estimate_poses(model, corners, detected, image, CAMERA, settings)[0]
         errors[exponent] = _add(model, best.pose, pose) / model.diameter
         assert 0 <= best.separation <= 1

@@ -703,7 +703,8 @@ def _add_estimate(sub) -> None:
         "--fast",
         action="store_true",
         help="the search's smaller budgets (PoseSettings.fast: 12 poses refined against the image in one pass, "
-        "32 scored, 256 clusters refined): several times faster, finds fewer among false detections",
+        "32 scored, 256 clusters refined, no mirrored search): several times faster, finds fewer among false "
+        "detections",
     )
     p.add_argument(
         "--score-exponent",
@@ -718,8 +719,8 @@ def _add_estimate(sub) -> None:
         action=argparse.BooleanOptionalAction,
         help="search a second time with the mirrored relabellings of the detections tried too, and merge the two "
         "searches' poses by confidence: finds more where the detector reads corners in a mirrored order, at about "
-        "two and a half times the search's time (default: PoseSettings.mirrored_search; no effect for a detector "
-        "trained on all six orders)",
+        "twice the search's time (default: on, PoseSettings.mirrored_search, off with --fast; no effect for a "
+        "detector trained on all six orders)",
     )
     p.add_argument(
         "--image-overrules-corners-by",
@@ -929,7 +930,7 @@ def _add_eval(sub) -> None:
         "--mirrored-search",
         action=argparse.BooleanOptionalAction,
         help="the pose search with a second search of the detections' mirrored orders beside it (see cornet estimate "
-        "--help; default: PoseSettings.mirrored_search): a run of its own, another --out",
+        "--help; default: on, PoseSettings.mirrored_search): a run of its own, another --out",
     )
     _add_workers(p)
     p.add_argument("--overlays", type=int, default=3, help="overlay images per target (default: %(default)s)")

@@ -128,10 +128,11 @@ def read_progress(
                     f"{path}: written with detection jitter {entry.get('jitter')}, this run has {wanted}; "
                     f"use another --out"
                 )
-            if entry.get("mirrored_search", False) != mirrored_search:  # files before the option had none
+            written = entry.get("mirrored_search", False)  # files before the option had none
+            if written != mirrored_search:
                 raise InputError(
-                    f"{path}: written with mirrored_search {entry.get('mirrored_search', False)}, this run has "
-                    f"{mirrored_search}; use another --out"
+                    f"{path}: written with mirrored_search {written}, this run has {mirrored_search}; use "
+                    f"another --out, or {'--mirrored-search' if written else '--no-mirrored-search'} to continue it"
                 )
             done[(entry["scene_id"], entry["im_id"])] = entry
     return done

@@ -154,9 +154,11 @@ class PoseSettings:
     # reads a quarter of the corners it finds in a mirrored order, and which poses a search
     # reaches among false detections depends on which of them it counts as inliers.
     # bench/single_object.py (the tracing harness): 202 of its 240 scenes against 182, the
-    # second search alone 175; 4.3 s a search for the second against 2.9 s for the first.
-    # For a cyclic detector only (an "any" detector's one search tries them already).
-    mirrored_search: bool = False
+    # second search alone 175; the rendered protocol AR 0.488 against 0.445 (the five-object
+    # detector 0.487 against 0.443). It costs 1.7–2.3 times the search's time (bench/pose.py),
+    # 2.3 times in the protocol's clutter. For a cyclic detector only (an "any" detector's one search tries them already);
+    # ``fast()`` leaves it out.
+    mirrored_search: bool = True
     image_refine: ImageRefineSettings = field(default_factory=ImageRefineSettings)
     # The relabellings of a detection tried ("cyclic": I, Σ1, Σ2; "any": the mirrored ones
     # too, for a detector that was trained to label corners in either handedness).
@@ -192,8 +194,9 @@ class PoseSettings:
         scored, 12 refined against the image) and one pass of the image refinement's rounds
         (``ImageRefineSettings.passes``): several times faster (bench/pose.py), and finds
         fewer among false detections (bench/single_object.py: these budgets found 43% of its
-        240 scenes before the ranking by colour separation, the defaults 75.8%)."""
-        return replace(self, max_refined=256, max_scored=32, image_refine_top=12,
+        240 scenes before the ranking by colour separation, the defaults 75.8%), and no
+        mirrored search (``mirrored_search``)."""
+        return replace(self, max_refined=256, max_scored=32, image_refine_top=12, mirrored_search=False,
                        image_refine=replace(self.image_refine, passes=1))  # fmt: skip
 
     @staticmethod
