@@ -34,17 +34,16 @@ def test_demo_runs_end_to_end_on_a_small_image(tmp_path, capsys):
 
 
 def test_shipped_detector_and_pose_search_find_unseen_objects_alone_in_clean_scenes():
-    # The scenes of bench/single_object.py of T-LESS 20 and 26, twelve each (7, 8 and 29 are
-    # found in none of theirs today, and 7 and 8, with 83 and 144 corners, took most of the
-    # seven minutes this test took over all five). The shipped detector's control points are
-    # rough (median error 14 px there), so the pipeline finds an unseen object in few scenes:
-    # 7 of the 60 when this test was written, 11 with the apex-led search, 4 with the corners
-    # of the real-CAD extractor (on which the shipped detector was not trained), all 4 here.
+    # The first six scenes of bench/single_object.py of T-LESS 20 and 26 (7 and 8, with 83 and
+    # 144 corners, are the slowest to search). When this test was written (four of 24
+    # scenes found then, its bound 3) the detector's rough control points left the pipeline
+    # few; the search has since learnt to live with them and found 11 of these 12 on
+    # 2026-12-22 (bench/single_object.py: 84% of its 240 scenes).
     detector = Detector()
     found = []
     for obj_id in (20, 26):
         symmetries = None
-        for seed in range(12):
+        for seed in range(6):
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore", MeshWarning)
                 maker = SceneMaker(SynthJob(single_object_settings(obj_id), images=1, seed=seed), TLESS_MODELS)
@@ -60,4 +59,4 @@ def test_shipped_detector_and_pose_search_find_unseen_objects_alone_in_clean_sce
             error = add_symmetric(best.R, best.t, truth.pose.R, truth.pose.t, points, symmetries)
             if error < 0.1 * model.diameter:
                 found.append((obj_id, seed))
-    assert len(found) >= 3, found
+    assert len(found) >= 9, found

@@ -292,3 +292,25 @@ def test_a_run_resumed_with_the_mirrored_search_told_otherwise_is_refused(tmp_pa
     assert list(read_progress(plain)) == [(3, 0)]
     with pytest.raises(InputError, match=r"mirrored_search False, this run has True.*--no-mirrored-search to continue"):
         read_progress(plain, mirrored_search=True)
+
+
+def test_an_evaluation_in_two_processes_records_each_image_once_and_resumes_without_redoing_any(test_set, tmp_path):
+    from cornet.eval.run import estimates_of, image_tasks, run_evaluation
+
+    tasks = image_tasks(test_set, [(0, 26)], None)
+    assert [(t.scene_id, t.im_id, t.obj_ids) for t in tasks] == [(0, i, (26,)) for i in range(4)]
+    first = run_evaluation(test_set, tasks[:2], tmp_path, workers=2, progress=False, mirrored_search=False)
+    log = tmp_path / "estimates.jsonl"
+    written = log.read_text().splitlines()
+    assert len(written) == 2 and sorted(e["im_id"] for e in first) == [0, 1]
+    entries = run_evaluation(test_set, tasks, tmp_path, workers=2, progress=False, mirrored_search=False)
+    lines = log.read_text().splitlines()
+    assert len(lines) == 4 and lines[:2] == written  # the finished images are not searched again
+    assert [e["im_id"] for e in entries] == [0, 1, 2, 3]  # in the tasks' order, whichever worker finished first
+    for entry in entries:
+        assert entry["mirrored_search"] is False and entry["detections"] > 0 and entry["pose_seconds"].keys() == {"26"}
+        assert entry["estimates"] and {e["obj_id"] for e in entry["estimates"]} == {26}
+    estimates = estimates_of(entries)
+    assert all(np.allclose(e.pose.R @ e.pose.R.T, np.eye(3), atol=1e-6) for e in estimates)
+    scores = score_estimates(test_set, estimates, [(0, 26)], min_visib=0.0)
+    assert len(scores.instances) == 4 and sum(r.found for r in scores.instances) >= 3  # all four when written
