@@ -156,8 +156,11 @@ class PoseSettings:
     # bench/single_object.py (the tracing harness): 202 of its 240 scenes against 182, the
     # second search alone 175; the rendered protocol AR 0.488 against 0.445 (the five-object
     # detector 0.487 against 0.443). It costs 1.7–2.3 times the search's time (bench/pose.py),
-    # 2.3 times in the protocol's clutter. For a cyclic detector only (an "any" detector's
-    # one search tries them already); ``fast()`` leaves it out.
+    # 2.3 times in the protocol's clutter. On a later machine's rendering of the 240 scenes,
+    # 196 against 177 (21 gained, 2 lost); the second search with smaller budgets
+    # (max_scored 64, image_refine_top 12) found 185 in 0.70 times the time, losing 11 and
+    # gaining none, so it keeps the first's. For a cyclic detector only (an "any"
+    # detector's one search tries them already); ``fast()`` leaves it out.
     mirrored_search: bool = True
     image_refine: ImageRefineSettings = field(default_factory=ImageRefineSettings)
     # The relabellings of a detection tried ("cyclic": I, Σ1, Σ2; "any": the mirrored ones
