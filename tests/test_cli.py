@@ -226,3 +226,17 @@ def test_a_detections_file_whose_corner_noise_is_not_two_positive_numbers_is_ref
 
     with pytest.raises(CornetError, match=r"detections\.json: corner_noise_px"):
         estimate_settings(_estimate_args(), {"corner_noise_px": noise}, None)
+
+
+def test_detect_estimate_and_eval_take_a_detection_pyramid_and_refuse_a_bad_one(tmp_path, capsys):
+    estimate = ["estimate", "--model", "m.ply", "--image", "i.png", "--camera", "c.json"]
+    assert build_parser().parse_args(estimate).scales == "1"  # the full image alone by default
+    assert build_parser().parse_args([*estimate, "--scales", "1,0.5"]).scales == "1,0.5"
+    assert build_parser().parse_args(["eval", "--dataset", "d", "--scales", "1,2"]).scales == "1,2"
+    image = tmp_path / "image.png"
+    write_image(image, np.zeros((240, 320, 3), np.uint8))
+    assert main(["detect", str(image), "--scales", "1,zero", "--out", str(tmp_path / "d.json")]) == 2
+    assert "--scales: a comma-separated list of numbers" in capsys.readouterr().err
+    assert not (tmp_path / "d.json").exists()
+    assert main(["detect", str(image), "--scales", "1,0.5", "--out", str(tmp_path / "d.json")]) == 0
+    assert (tmp_path / "d.json").exists()

@@ -603,3 +603,53 @@ def test_a_log_resumed_with_a_column_more_keeps_every_value_under_its_own_name(t
         "2,14.1,3.9",
         "3,13.9,3.7",
     ]
+
+
+def test_detections_at_several_scales_merge_in_the_full_images_pixels_each_corner_once():
+    from cornet.detector.infer import Detections, merge_scales
+
+    points = np.tile(np.array([[10.0, 10.0]]), (7, 1))[None] + np.arange(7)[None, :, None]
+    full = Detections(np.array([[5.0, 5.0, 25.0, 25.0]]), np.array([0.6]), points)
+
+    def halved(x):  # full-image pixels in the half-size image's (pixel centres at integers)
+        return (np.asarray(x) + 0.5) / 2 - 0.5
+
+    # The same corner found in the half-size image (better scored), and another found only there.
+    half = Detections(
+        halved([[5.0, 5.0, 25.0, 25.0], [100.0, 100.0, 120.0, 120.0]]), np.array([0.9, 0.4]),
+        np.concatenate([halved(points), halved(points + 100.0)]),
+    )  # fmt: skip
+    merged = merge_scales([(1.0, full), (0.5, half)], iou=0.7, limit=100)
+    assert len(merged) == 2
+    assert np.allclose(merged.scores, [0.9, 0.4])
+    assert np.allclose(merged.boxes[0], full.boxes[0]) and np.allclose(merged.points[0], points[0])
+    assert np.allclose(merged.boxes[1], [100.0, 100.0, 120.0, 120.0])
+    assert len(merge_scales([(1.0, full), (0.5, half)], iou=0.7, limit=1)) == 1
+
+
+def test_scales_must_be_distinct_positive_factors():
+    from cornet.detector.infer import parse_scales
+
+    assert parse_scales("1,0.5") == (1.0, 0.5)
+    for bad in ("", "1,1", "0", "-1", "1,x", "9"):
+        with pytest.raises(CornetError, match="--scales"):
+            parse_scales(bad)
+
+
+def test_the_pyramids_detections_of_a_near_box_lie_at_its_corners_in_the_full_images_pixels(rendered_box):
+    from cornet.detector.infer import Detector, resize_image
+
+    rgb, _, labels = rendered_box
+    # The same view at twice the size: a box twice as near, its arms beyond most of training's.
+    near = resize_image(rgb, 2.0)
+    truth = labels.points[labels.positive]
+    pyramid = Detector(scales=(1.0, 0.5))
+    found = pyramid.detect(near)
+    doubled = (truth + 0.5) * 2 - 0.5  # the labels in the doubled image's pixels
+    distances = _nearest_apex_px(doubled[:, 0], found.points)
+    assert (distances < 8.0).sum() >= 3  # measured: 4 of 4 at 2.5–4.6 px
+    # Read at half size too, the arms come back in the full image's pixels, near the labels' length.
+    nearest = [int(np.argmin(np.linalg.norm(found.points[:, 0] - t[0], axis=1))) for t in doubled]
+    arms = np.linalg.norm(found.points[nearest, 1:4] - found.points[nearest, :1], axis=2).mean()
+    true_arms = np.linalg.norm(truth[:, 1:4] - truth[:, :1], axis=2).mean() * 2
+    assert 0.65 < arms / true_arms < 1.4  # measured: 0.81 (0.74 from the full image alone)

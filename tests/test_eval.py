@@ -314,3 +314,18 @@ def test_an_evaluation_in_two_processes_records_each_image_once_and_resumes_with
     assert all(np.allclose(e.pose.R @ e.pose.R.T, np.eye(3), atol=1e-6) for e in estimates)
     scores = score_estimates(test_set, estimates, [(0, 26)], min_visib=0.0)
     assert len(scores.instances) == 4 and sum(r.found for r in scores.instances) >= 3  # all four when written
+
+
+def test_a_run_resumed_with_other_detection_scales_is_refused(tmp_path):
+    import json
+
+    from cornet.eval.run import read_progress
+
+    log = tmp_path / "estimates.jsonl"
+    log.write_text(json.dumps({"scene_id": 2, "im_id": 5, "estimates": [], "scales": [1.0, 0.5]}) + "\n")
+    assert list(read_progress(log, scales=(1.0, 0.5))) == [(2, 5)]
+    with pytest.raises(InputError, match=r"written with detection scales 1,0\.5, this run has 1;.*--scales 1,0\.5"):
+        read_progress(log)
+    plain = tmp_path / "plain.jsonl"
+    plain.write_text(json.dumps({"scene_id": 3, "im_id": 0, "estimates": []}) + "\n")  # written before the option
+    assert list(read_progress(plain)) == [(3, 0)]

@@ -169,3 +169,38 @@ def test_canonical_first_axis_points_up_most():
     points[0, 1:4] = [[10, 0], [0, -10], [-5, 5]]  # a2 points up (towards -y)
     labelled, sigma = apply_canonical(points)
     assert sigma[0] == 1 and np.allclose(labelled[0, 1], [0, -10])
+
+
+def _rests_on_its_support(settings: SceneSettings, seed: int, models: dict) -> list[bool]:
+    """For each part of a sampled scene: whether its centre of mass lies above the polygon of
+    its points touching the table (z = 0), as a part at rest has it."""
+    import trimesh
+    from scipy.spatial import Delaunay, QhullError
+
+    from cornet.synth.scene import sample_scene
+
+    spec = sample_scene(np.random.default_rng(seed), settings, models, [])
+    to_world = spec.world_to_camera.inverse()
+    resting = []
+    for placed in spec.objects:
+        pose = to_world.compose(placed.pose)
+        mesh = trimesh.Trimesh(placed.model.vertices, placed.model.faces)
+        hull = pose.apply(mesh.convex_hull.vertices)
+        assert hull[:, 2].min() == pytest.approx(0.0, abs=1e-6)  # on the table, not in it
+        support = hull[hull[:, 2] < 0.5, :2]
+        centre = pose.apply(mesh.center_mass[None])[0, :2]
+        try:
+            resting.append(bool(Delaunay(support).find_simplex(centre) >= 0))
+        except (QhullError, ValueError):  # a vertex or an edge on the table: no polygon
+            resting.append(False)
+    return resting
+
+
+def test_stable_resting_puts_each_part_on_a_face_under_its_centre_of_mass():
+    stable = SceneSettings(objects=(7, 19, 25), instances=(4, 4), primitives=(0, 0), resting="stable")
+    models = SceneMaker(SynthJob(stable, images=1), TLESS_MODELS).models
+    assert all(r for seed in range(3) for r in _rests_on_its_support(stable, seed, models))
+    anyhow = SceneSettings(objects=(7, 19, 25), instances=(4, 4), primitives=(0, 0), float_probability=0.0)
+    assert np.mean([r for seed in range(3) for r in _rests_on_its_support(anyhow, seed, models)]) < 0.5
+    with pytest.raises(ValueError, match="resting must be one of any, stable"):
+        SceneSettings(resting="upright")

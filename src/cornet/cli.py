@@ -263,6 +263,13 @@ def _add_synth(sub) -> None:
         help="machined: blocks with notches, steps, pockets and bosses; moulded: trays with ribs and bosses, "
         "placed upright, whose inner corners face the camera (default: %(default)s)",
     )
+    p.add_argument(
+        "--photo",
+        action="store_true",
+        help="scenes that look like photographs: parts resting in stable poses 0.3–1.5 m away, flat print on the "
+        "table (text, labels, markers, keys, grids, screens; never labelled), shadows, a camera model (noise, blur, "
+        "vignetting, white balance, demosaicing, JPEG)",
+    )
     p.add_argument("--no-corner-labels", action="store_true", help="skip corner labels (test sets)")
     p.add_argument("--split", default="train_synth", help="split folder name (default: %(default)s)")
     p.add_argument("--images-per-scene", type=int, default=25, help="images per scene folder (default: %(default)s)")
@@ -293,7 +300,7 @@ def _add_workers(p: argparse.ArgumentParser) -> None:
 
 def _synth_job(args):
     from cornet.synth.dataset import SynthJob
-    from cornet.synth.scene import SceneSettings
+    from cornet.synth.scene import SceneSettings, photo_settings
 
     if args.images <= 0:
         raise CornetError(f"--images must be positive, got {args.images}")
@@ -313,6 +320,8 @@ def _synth_job(args):
         )
     except ValueError as error:  # the settings' own checks, e.g. a share outside [0, 1]
         raise CornetError(f"synth: {error}") from None
+    if args.photo:
+        settings = photo_settings(settings)
     return SynthJob(settings, args.images, args.seed, args.images_per_scene, args.split)
 
 
@@ -586,6 +595,15 @@ def _add_refiner(p) -> None:
     )
 
 
+def _add_scales(p) -> None:
+    p.add_argument(
+        "--scales",
+        default="1",
+        help="the detector on an image pyramid: comma-separated resize factors, e.g. 1,0.5 (0.5 reads near parts "
+        "at half size, 2 far ones at twice); detections merged in the full image (default: %(default)s)",
+    )
+
+
 def _add_runtime(p) -> None:
     p.add_argument(
         "--runtime",
@@ -635,16 +653,17 @@ def _add_detect(sub) -> None:
     p.add_argument("--device", default="cpu", help="cpu or cuda (default: %(default)s)")
     _add_runtime(p)
     _add_refiner(p)
+    _add_scales(p)
     p.set_defaults(run=_run_detect)
 
 
 def _run_detect(args) -> int:
-    from cornet.detector.infer import Detector
+    from cornet.detector.infer import Detector, parse_scales
     from cornet.io import read_image, write_json
 
     image = read_image(args.image)
     detector = Detector(args.checkpoint, args.device, score_threshold=args.score, runtime=args.runtime,
-                        refiner=args.refiner)  # fmt: skip
+                        refiner=args.refiner, scales=parse_scales(args.scales))  # fmt: skip
     start = time.perf_counter()
     detections = detector.detect(image)
     elapsed = time.perf_counter() - start
@@ -733,6 +752,7 @@ def _add_estimate(sub) -> None:
     p.add_argument("--device", default="cpu", help="cpu or cuda (default: %(default)s)")
     _add_runtime(p)
     _add_refiner(p)
+    _add_scales(p)
     p.set_defaults(run=_run_estimate)
 
 
@@ -808,7 +828,7 @@ def _overrule_margin(text: str) -> float | None:
 
 def _run_estimate(args) -> int:
     from cornet.data.bop import read_camera_file
-    from cornet.detector.infer import Detections, Detector
+    from cornet.detector.infer import Detections, Detector, parse_scales
     from cornet.io import read_image, read_json, write_json
     from cornet.pipeline import Target, run_image
 
@@ -823,7 +843,8 @@ def _run_estimate(args) -> int:
         data = read_json(args.detections, "detections file")
         detections = Detections.from_json(data, args.detections)
     else:
-        detector = Detector(args.checkpoint, args.device, runtime=args.runtime, refiner=args.refiner)
+        detector = Detector(args.checkpoint, args.device, runtime=args.runtime, refiner=args.refiner,
+                            scales=parse_scales(args.scales))  # fmt: skip
     settings = estimate_settings(args, data, detector)
     result = run_image(image, camera, [target], detector, detections, settings)
     poses = result.poses[1]
@@ -938,6 +959,7 @@ def _add_eval(sub) -> None:
     p.add_argument("--device", default="cpu", help="cpu or cuda (default: %(default)s)")
     _add_runtime(p)
     _add_refiner(p)
+    _add_scales(p)
     p.set_defaults(run=_run_eval)
 
 
@@ -945,6 +967,7 @@ def _run_eval(args) -> int:
     import numpy as np
 
     from cornet.data.bop import BopDataset
+    from cornet.detector.infer import parse_scales
     from cornet.eval.bop_results import read_results, write_results
     from cornet.eval.report import write_report
     from cornet.eval.run import (
@@ -982,6 +1005,7 @@ def _run_eval(args) -> int:
         entries = run_evaluation(
             dataset, tasks, out, args.checkpoint, args.workers, args.device, runtime=args.runtime, ray=args.ray,
             refiner=args.refiner, jitter=jitter, mirrored_search=args.mirrored_search,
+            scales=parse_scales(args.scales),
         )
         estimates = estimates_of(entries)
         csv_path = write_results(out / f"cornet_{dataset.root.name}-{args.split}.csv", estimates)

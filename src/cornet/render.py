@@ -369,8 +369,10 @@ class Renderer:
         plane: TexturedPlane | None = None,
         background: tuple[float, float, float] = (0.0, 0.0, 0.0),
         silhouettes: bool = False,
+        decals: tuple[TexturedPlane, ...] | list[TexturedPlane] = (),
     ) -> Rendering:
-        """Render ``objects`` (and an optional textured ``plane``) seen by ``camera``."""
+        """Render ``objects`` (and an optional textured ``plane``, and flat ``decals`` lying on it,
+        drawn after it in their order) seen by ``camera``."""
         import moderngl
 
         width, height = camera.width, camera.height
@@ -400,6 +402,8 @@ class Renderer:
         ctx.disable(moderngl.CULL_FACE)
         if plane is not None:
             self._draw_plane(plane, projection, lights, ambient)
+        for decal in decals:
+            self._draw_plane(decal, projection, lights, ambient, tiled=False)
 
         rgb = np.frombuffer(fbo.read(components=3, attachment=0), np.uint8)
         geometry = np.frombuffer(fbo.read(components=4, attachment=1, dtype="f4"), np.float32)
@@ -417,7 +421,7 @@ class Renderer:
             silhouettes=masks,
         )
 
-    def _draw_plane(self, plane: TexturedPlane, projection, lights, ambient) -> None:
+    def _draw_plane(self, plane: TexturedPlane, projection, lights, ambient, tiled: bool = True) -> None:
         import moderngl
 
         texture_image = np.ascontiguousarray(plane.texture, dtype=np.uint8)
@@ -440,7 +444,7 @@ class Renderer:
         )
         ctx = self._ctx
         texture = ctx.texture((w, h), 3, texture_image.tobytes())
-        texture.repeat_x = texture.repeat_y = True
+        texture.repeat_x = texture.repeat_y = tiled
         texture.build_mipmaps()
         texture.filter = (moderngl.LINEAR_MIPMAP_LINEAR, moderngl.LINEAR)
         vbo = ctx.buffer(quad.tobytes())

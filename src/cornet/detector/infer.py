@@ -5,8 +5,10 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
+import cv2
 import numpy as np
 import torch
+import torchvision
 
 from cornet.detector.checkpoint import detector_config, load_model
 from cornet.detector.model import DetectorConfig, decode_points, image_to_tensor
@@ -75,6 +77,46 @@ class Detections:
 RUNTIMES = ("torch", "onnx")
 
 
+def parse_scales(text: str | tuple[float, ...] | list[float]) -> tuple[float, ...]:
+    """Image scales of the detection pyramid, e.g. ``"1,0.5"`` -> (1.0, 0.5): each in (0, 4],
+    no repeats."""
+    try:
+        scales = tuple(float(v) for v in (text.split(",") if isinstance(text, str) else text))
+    except ValueError:
+        raise CornetError(f"--scales: a comma-separated list of numbers, e.g. 1,0.5; got {text!r}") from None
+    if not scales or any(not (0.0 < v <= 4.0) for v in scales) or len(set(scales)) != len(scales):
+        raise CornetError(f"--scales: distinct factors in (0, 4], e.g. 1,0.5; got {text!r}")
+    return scales
+
+
+def resize_image(image: np.ndarray, scale: float) -> np.ndarray:
+    """(H, W, 3) -> (round(H·s), round(W·s), 3): area averaging down, so no aliasing reads as
+    corners; bilinear up."""
+    h, w = image.shape[:2]
+    size = (max(1, round(w * scale)), max(1, round(h * scale)))
+    return cv2.resize(image, size, interpolation=cv2.INTER_AREA if scale < 1 else cv2.INTER_LINEAR)
+
+
+def merge_scales(found: list[tuple[float, Detections]], iou: float, limit: int) -> Detections:
+    """Detections of one image at several scales, each given in its resized image's pixels,
+    as one set in the full image's pixels: a corner found at two scales is kept once, at its
+    best score (box NMS at ``iou``), the ``limit`` best-scored kept.
+
+    Pixel centres lie at integer coordinates (OpenCV's convention) and the resize maps the
+    image's outer edge to the outer edge, so x = (x_s + 0.5) / s - 0.5.
+    """
+    boxes = np.concatenate([(d.boxes + 0.5) / s - 0.5 for s, d in found]).reshape(-1, 4)
+    scores = np.concatenate([d.scores for _, d in found])
+    points = np.concatenate([(d.points + 0.5) / s - 0.5 for s, d in found]).reshape(-1, 7, 2)
+    if len(found) > 1 and len(scores):
+        keep = torchvision.ops.nms(torch.as_tensor(boxes, dtype=torch.float32),
+                                   torch.as_tensor(scores, dtype=torch.float32), iou).numpy()  # fmt: skip
+    else:
+        keep = np.arange(len(scores))
+    keep = keep[np.argsort(-scores[keep], kind="stable")][:limit]
+    return Detections(boxes[keep], scores[keep], points[keep])
+
+
 class Detector:
     """A corner detector loaded from a checkpoint (default: the one shipped with cornet).
 
@@ -86,6 +128,11 @@ class Detector:
     ``refiner``: a point refiner's checkpoint (``cornet train-refiner``); each detection's
     control points are then read again from a patch centred on its apex and averaged with
     the detector's own (``cornet.detector.refiner``).
+
+    ``scales``: the image pyramid. The detector reads corners of one range of sizes best
+    (arms of 15–35 px, those of its training images); each image is also detected resized by
+    every factor given (0.5: near parts read at half size; 2: far ones at twice) and the
+    detections merged in the full image's pixels (:func:`merge_scales`).
     """
 
     def __init__(
@@ -96,7 +143,10 @@ class Detector:
         nms_threshold: float = DetectorConfig.nms_threshold,
         runtime: str = "torch",
         refiner: str | Path | None = None,
+        scales: tuple[float, ...] = (1.0,),
     ):
+        self.scales = parse_scales(scales)
+        self.nms_threshold = nms_threshold
         path = Path(checkpoint) if checkpoint else DEFAULT_CHECKPOINT
         if runtime not in RUNTIMES:
             raise CornetError(f"runtime must be one of {RUNTIMES}, got {runtime!r}")
@@ -138,12 +188,26 @@ class Detector:
                     f"the detector on {self.label_orders}"
                 )
 
-    @torch.no_grad()
     def detect_batch(self, images: list[np.ndarray]) -> list[Detections]:
-        """Detect corners in RGB uint8 images (H, W, 3), one forward pass for all."""
+        """Detect corners in RGB uint8 images (H, W, 3), one forward pass for all at each of the
+        detector's scales, merged."""
         for k, image in enumerate(images):
             if image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8:
                 raise CornetError(f"image {k}: expected RGB uint8 (H, W, 3), got {image.dtype} {image.shape}")
+        if self.scales == (1.0,):
+            return self._detect_once(images)
+        per_scale = [
+            (s, self._detect_once(images if s == 1.0 else [resize_image(image, s) for image in images]))
+            for s in self.scales
+        ]
+        limit = DetectorConfig.detections_per_image
+        return [
+            merge_scales([(s, found[k]) for s, found in per_scale], self.nms_threshold, limit)
+            for k in range(len(images))
+        ]
+
+    @torch.no_grad()
+    def _detect_once(self, images: list[np.ndarray]) -> list[Detections]:
         tensors = [image_to_tensor(image).to(self.device) for image in images]
         outputs = self.model(tensors)
         results = []

@@ -110,11 +110,12 @@ def evaluated_images(tasks: list[ImageTask]) -> dict[int, list[int]]:
 
 
 def read_progress(
-    path: Path, jitter: DetectionJitter | None = None, mirrored_search: bool = False
+    path: Path, jitter: DetectionJitter | None = None, mirrored_search: bool = False,
+    scales: tuple[float, ...] = (1.0,),
 ) -> dict[tuple[int, int], dict]:
     """The finished images of ``path`` (an estimates.jsonl); refuses a file written with another
-    ``jitter`` or another ``mirrored_search`` (``PoseSettings``), whose images a resumed run
-    would mix with its own."""
+    ``jitter``, another ``mirrored_search`` (``PoseSettings``) or other detection ``scales``,
+    whose images a resumed run would mix with its own."""
     done = {}
     wanted = jitter.to_json() if jitter else None
     if path.exists():
@@ -133,6 +134,13 @@ def read_progress(
                 raise InputError(
                     f"{path}: written with mirrored_search {written}, this run has {mirrored_search}; use "
                     f"another --out, or {'--mirrored-search' if written else '--no-mirrored-search'} to continue it"
+                )
+            written_scales = [float(v) for v in entry.get("scales", [1.0])]  # files before the option had none
+            if written_scales != [float(v) for v in scales]:
+                listed = ",".join(f"{v:g}" for v in written_scales)
+                raise InputError(
+                    f"{path}: written with detection scales {listed}, this run has "
+                    f"{','.join(f'{v:g}' for v in scales)}; use another --out, or --scales {listed} to continue it"
                 )
             done[(entry["scene_id"], entry["im_id"])] = entry
     return done
@@ -153,6 +161,7 @@ _STATE: dict = {}
 def _init_worker(
     root: str, split: str, checkpoint: str | None, obj_ids: tuple[int, ...], device: str, runtime: str,
     refiner: str | None = None, jitter: DetectionJitter | None = None, mirrored_search: bool = False,
+    scales: tuple[float, ...] = (1.0,),
 ) -> None:
     import warnings
 
@@ -166,7 +175,7 @@ def _init_worker(
     torch.set_num_threads(1)  # one core per worker
     dataset = BopDataset(root, split)
     _STATE["dataset"] = dataset
-    _STATE["detector"] = Detector(checkpoint, device, runtime=runtime, refiner=refiner)
+    _STATE["detector"] = Detector(checkpoint, device, runtime=runtime, refiner=refiner, scales=scales)
     _STATE["targets"] = {i: Target.from_model(i, dataset.model(i)) for i in obj_ids}
     _STATE["jitter"] = jitter
     _STATE["settings"] = replace(PoseSettings.for_detector(_STATE["detector"]), mirrored_search=mirrored_search)
@@ -208,6 +217,7 @@ def _run_task(task: ImageTask) -> dict:
         "estimates": estimates,
         "jitter": jitter.to_json() if jitter else None,
         "mirrored_search": settings.mirrored_search,
+        "scales": list(detector.scales),
     }
 
 
@@ -224,18 +234,19 @@ def run_evaluation(
     refiner: str | None = None,
     jitter: DetectionJitter | None = None,
     mirrored_search: bool | None = None,
+    scales: tuple[float, ...] = (1.0,),
 ) -> list[dict]:
     """Process every task not yet in OUT/estimates.jsonl, in ``workers`` processes or on the
     Ray cluster ``ray`` (``cornet.parallel.run_tasks``), the detections moved by ``jitter`` if
-    given, the pose search with ``PoseSettings.mirrored_search`` as told (None: its default);
-    returns all entries of the tasks."""
+    given, the pose search with ``PoseSettings.mirrored_search`` as told (None: its default),
+    the detector on the image pyramid ``scales``; returns all entries of the tasks."""
     if mirrored_search is None:
         from cornet.pose import PoseSettings
 
         mirrored_search = PoseSettings().mirrored_search
     out.mkdir(parents=True, exist_ok=True)
     log = out / "estimates.jsonl"
-    done = read_progress(log, jitter, mirrored_search)
+    done = read_progress(log, jitter, mirrored_search, scales)
     pending = [t for t in tasks if (t.scene_id, t.im_id) not in done]
     obj_ids = tuple(sorted({o for t in tasks for o in t.obj_ids}))
     if runtime == "onnx" and pending and not str(checkpoint or "").endswith(".onnx"):
@@ -247,7 +258,7 @@ def run_evaluation(
     checkpoint = str(Path(checkpoint).resolve()) if checkpoint else None
     refiner = str(Path(refiner).resolve()) if refiner else None
     init = (str(Path(dataset.root).resolve()), dataset.split, checkpoint, obj_ids, device, runtime, refiner, jitter,
-            mirrored_search)  # fmt: skip
+            mirrored_search, tuple(scales))  # fmt: skip
     bar = None
     if progress:
         from tqdm import tqdm

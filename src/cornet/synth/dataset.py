@@ -50,7 +50,14 @@ from cornet.mesh import CadModel, load_mesh
 from cornet.parallel import run_tasks
 from cornet.synth.labels import CornerLabels, label_corners
 from cornet.synth.random_parts import random_parts
-from cornet.synth.scene import SceneSettings, SceneSpec, primitive_library, render_scene, sample_scene
+from cornet.synth.scene import (
+    SceneSettings,
+    SceneSpec,
+    photo_finish,
+    primitive_library,
+    render_scene,
+    sample_scene,
+)
 
 SCENE_CORNERS_FORMAT = "cornet-scene-corners/1"
 CONFIG_NAME = "synth_config.json"
@@ -133,6 +140,9 @@ class SceneMaker:
         rng = np.random.default_rng([self.job.seed, scene_id, im_id])
         spec = sample_scene(rng, settings, self.models, self.primitives)
         out = render_scene(spec, self.renderer)
+        if settings.shadows or settings.sensor:  # its own draws: the scene's stay as they were
+            photo_rng = np.random.default_rng([self.job.seed, scene_id, im_id, 1])
+            out = dataclasses.replace(out, rgb=photo_finish(spec, out, settings, photo_rng))
         gt_objects = [k for k, o in enumerate(spec.objects) if o.obj_id > 0]
         masks = out.silhouettes[gt_objects]
         masks_visib = np.stack([out.instance == k for k in gt_objects]) if gt_objects else masks

@@ -24,6 +24,7 @@ TLESS_WIDTH, TLESS_HEIGHT = 720, 540
 TLESS_K = np.array([[1075.65, 0.0, 360.0], [0.0, 1073.90, 270.0], [0.0, 0.0, 1.0]])
 
 # How far apart instances are spread (mm) and how much their bounding spheres may overlap.
+RESTING = ("any", "stable")
 OCCLUSION_LEVELS = {"none": (300.0, 1.2), "low": (230.0, 0.9), "medium": (170.0, 0.7), "high": (120.0, 0.5)}
 
 
@@ -55,10 +56,21 @@ class SceneSettings:
     random_parts: int = 0
     random_part_share: float = 0.5
     random_part_family: str = "machined"  # one of cornet.synth.random_parts.PART_FAMILIES
+    # How parts lie: "any" rotation touching the plane, or "stable": a pose a part can rest in
+    # on a table (trimesh's stable poses, drawn by their probability, turned about the vertical).
+    resting: str = "any"
+    # Photographs' looks (cornet synth --photo): up to this many pieces of flat print
+    # (cornet.synth.print_patterns) lie on the table, never labelled; the parts cast shadows
+    # on it (cornet.synth.shadows); a camera model (cornet.synth.sensor) records the image.
+    print_on_table: int = 0
+    shadows: bool = False
+    sensor: bool = False
 
     def __post_init__(self) -> None:
         if self.occlusion not in OCCLUSION_LEVELS:
             raise ValueError(f"occlusion must be one of {', '.join(OCCLUSION_LEVELS)}. Got {self.occlusion!r}")
+        if self.resting not in RESTING:
+            raise ValueError(f"resting must be one of {', '.join(RESTING)}. Got {self.resting!r}")
         if self.random_parts < 0 or not 0.0 <= self.random_part_share <= 1.0:
             raise ValueError(
                 f"random_parts (--random-parts) must be ≥ 0 and random_part_share (--random-part-share) in "
@@ -90,6 +102,7 @@ class SceneSpec:
     lights: list[Light]
     ambient: float
     world_to_camera: Pose = field(default_factory=Pose.identity)
+    decals: tuple[TexturedPlane, ...] = ()  # flat print lying on the plane
 
 
 def primitive_library() -> list[CadModel]:
@@ -131,11 +144,30 @@ def _rest_on_plane(model: CadModel, R: np.ndarray, xy: np.ndarray, lift: float) 
     return np.array([xy[0], xy[1], lift - rotated[:, 2].min()]) - R @ ((lo + hi) / 2)
 
 
-def _placed_rotation(rng: np.random.Generator, obj_id: int, settings: SceneSettings) -> np.ndarray:
+_STABLE_POSES: dict[tuple[str, int], tuple[np.ndarray, np.ndarray]] = {}
+
+
+def stable_rotations(model: CadModel) -> tuple[np.ndarray, np.ndarray]:
+    """Rotations (K, 3, 3) in which ``model`` rests on a table (its lowest face down, its centre
+    of mass above its support) and their probabilities (K,), most likely first."""
+    key = (model.name, hash(model.vertices.tobytes()))
+    if key not in _STABLE_POSES:
+        transforms, probabilities = trimesh.poses.compute_stable_poses(model.trimesh, n_samples=1)
+        if len(transforms) == 0:  # degenerate hull: any orientation
+            transforms, probabilities = np.eye(4)[None], np.ones(1)
+        _STABLE_POSES[key] = (transforms[:, :3, :3].copy(), probabilities / probabilities.sum())
+    return _STABLE_POSES[key]
+
+
+def _placed_rotation(rng: np.random.Generator, obj_id: int, model: CadModel, settings: SceneSettings) -> np.ndarray:
     """A random part as its family places it (a moulded one opening up); anything else at any
-    orientation."""
+    orientation, or in one of its stable poses on the table."""
     if is_random_part(obj_id):
         return PART_FAMILIES[settings.random_part_family].placed_rotation(rng)
+    if settings.resting == "stable":
+        rotations, probabilities = stable_rotations(model)
+        yaw = axis_angle_to_matrix(np.array([0.0, 0.0, 1.0]), rng.uniform(0, 2 * math.pi))
+        return yaw @ rotations[int(rng.choice(len(rotations), p=probabilities))]
     return random_rotation(rng)
 
 
@@ -176,8 +208,10 @@ def sample_scene(
             xy = rng.uniform(-spread, spread, 2)
             if all(np.linalg.norm(xy - c) > overlap * (radius + r) for c, r in centres):
                 break
-        R = _placed_rotation(rng, obj_id, settings)
-        lift = rng.uniform(5, 80) if rng.random() < settings.float_probability else 0.0
+        R = _placed_rotation(rng, obj_id, model, settings)
+        floats = settings.resting == "any" and rng.random() < settings.float_probability
+        lift = rng.uniform(5, 80) if floats else 0.0
+        lift += _print_thickness(settings.print_on_table)  # parts stand on the print, not in it
         t = _rest_on_plane(model, R, xy, lift)
         centres.append((xy, radius))
         placed_world.append((obj_id, model, labelled, R, t))
@@ -224,10 +258,71 @@ def sample_scene(
                 float(rng.uniform(0.3, 0.9)),
             )
         )
-    return SceneSpec(camera, objects, plane, lights, float(rng.uniform(0.1, 0.45)), world_to_camera)
+    ambient = float(rng.uniform(0.1, 0.45))
+    decals = _print_on_table(rng, settings.print_on_table, world_to_camera, middle, spread)
+    return SceneSpec(camera, objects, plane, lights, ambient, world_to_camera, decals)
+
+
+def photo_settings(settings: SceneSettings) -> SceneSettings:
+    """``settings`` made to look like photographs (cornet synth --photo): parts resting in
+    stable poses, print on the table, shadows, a camera model, 0.3–1.5 m away."""
+    from dataclasses import replace
+
+    return replace(
+        settings, resting="stable", float_probability=0.0, distance_mm=(300.0, 1500.0), print_on_table=6,
+        shadows=True, sensor=True,
+    )  # fmt: skip
+
+
+def _print_thickness(most: int) -> float:
+    """Height (mm) of the top of a pile of ``most`` pieces of print; 0 without print."""
+    return 0.3 + 0.1 * most if most > 0 else 0.0
+
+
+def _print_on_table(
+    rng: np.random.Generator, most: int, world_to_camera: Pose, middle: np.ndarray, spread: float
+) -> tuple[TexturedPlane, ...]:
+    """Up to ``most`` pieces of print lying on the table around the scene's middle, each a
+    little above the last (no depth fighting)."""
+    if most <= 0:
+        return ()
+    from cornet.synth.print_patterns import random_print
+
+    decals = []
+    for k in range(int(rng.integers(1, most + 1))):
+        image, size = random_print(rng)
+        xy = middle + rng.uniform(-1.6 * spread, 1.6 * spread, 2)
+        yaw = axis_angle_to_matrix(np.array([0.0, 0.0, 1.0]), rng.uniform(0, 2 * math.pi))
+        lying = Pose(yaw, np.array([xy[0], xy[1], _print_thickness(k + 1) - 0.1]))
+        # Texture rows go up the plane's v axis: flip so the print reads the right way up.
+        decals.append(TexturedPlane(np.ascontiguousarray(image[::-1]), world_to_camera.compose(lying), size,
+                                    repeat=1.0, specular=float(rng.uniform(0.0, 0.3))))  # fmt: skip
+    return tuple(decals)
 
 
 def render_scene(spec: SceneSpec, renderer: Renderer) -> Rendering:
     """Render a sampled scene with full silhouettes of every instance."""
     objects = [RenderObject(o.model, o.pose, o.material) for o in spec.objects]
-    return renderer.render(objects, spec.camera, spec.lights, spec.ambient, plane=spec.plane, silhouettes=True)
+    return renderer.render(
+        objects, spec.camera, spec.lights, spec.ambient, plane=spec.plane, silhouettes=True, decals=spec.decals
+    )
+
+
+def photo_finish(spec: SceneSpec, out: Rendering, settings: SceneSettings, rng: np.random.Generator) -> np.ndarray:
+    """The rendering's RGB with what ``settings`` ask of photographs after rendering: shadows
+    on the table, then the camera model."""
+    rgb = out.rgb
+    if settings.shadows:
+        from cornet.synth.shadows import cast_shadows
+
+        to_world = spec.world_to_camera.inverse()
+        parts = [(o.model.vertices, o.model.faces, to_world.compose(o.pose)) for o in spec.objects]
+        lights = [(to_world.apply(np.array(light.position)), light.intensity) for light in spec.lights
+                  if not light.directional]  # fmt: skip
+        table = (out.instance < 0) & (out.depth > 0)
+        rgb = cast_shadows(rgb, table, parts, lights, spec.ambient, spec.world_to_camera, spec.camera, rng)
+    if settings.sensor:
+        from cornet.synth.sensor import apply_sensor
+
+        rgb = apply_sensor(rgb, rng)
+    return rgb
