@@ -91,21 +91,27 @@ def _orders(detector: Detector):
     return LABEL_ORDERS[detector.label_orders]
 
 
+def _records(root: Path) -> tuple[BopDataset, list]:
+    """Every image of a set made by ``cornet synth``, scene by scene."""
+    dataset = BopDataset(root, SynthJob.from_json(read_json(root / CONFIG_NAME)).split)
+    return dataset, [record for scene_id in dataset.scene_ids for record in dataset.images(scene_id)]
+
+
 def false_detections(detector: Detector, root: Path, threshold: float = 0.5) -> float:
-    dataset = BopDataset(root)
-    counts = [int((detector.detect(record.rgb()).scores >= threshold).sum()) for record in dataset.images()]
+    _, records = _records(root)
+    counts = [int((detector.detect(record.rgb()).scores >= threshold).sum()) for record in records]
     return float(np.mean(counts))
 
 
 def pose_figures(detector: Detector, root: Path, kind: str, images: int) -> dict:
     """Found within 10% of the diameter: the best pose of each object in each image."""
-    dataset = BopDataset(root)
+    dataset, records = _records(root)
     targets: dict[int, Target] = {}
     geometry: dict[int, tuple[np.ndarray, list]] = {}
     found, seconds = [], []
-    for record in list(dataset.images())[:images]:
+    for record in records[:images]:
         image = record.rgb()
-        present = sorted({g.obj_id for g in record.ground_truth})
+        present = sorted({g.obj_id for g in record.gts})
         for obj_id in present:
             if obj_id not in targets:
                 model = dataset.model(obj_id)
@@ -122,7 +128,7 @@ def pose_figures(detector: Detector, root: Path, kind: str, images: int) -> dict
             best = hypotheses[0].pose
             errors = [
                 add_symmetric(best.R, best.t, g.pose.R, g.pose.t, points, symmetries) / model.diameter
-                for g in record.ground_truth
+                for g in record.gts
                 if g.obj_id == obj_id
             ]
             found.append(min(errors) < 0.1)

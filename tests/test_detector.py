@@ -457,6 +457,28 @@ train(settings, resume=len(sys.argv) > 3, progress=False)
 """
 
 
+def test_training_stopped_by_sigterm_to_its_process_group_saves_its_step_and_resumes(tiny_dataset, tmp_path):
+    import os
+    import signal
+    import time
+
+    run = tmp_path / "stopped"
+    log = run / "train_log.csv"
+    # Its own process group, as a shell job or a scheduler's: the signal reaches the loader's worker too.
+    process = subprocess.Popen([sys.executable, "-c", _TRAIN_SCRIPT, str(tiny_dataset), str(run)],
+                               start_new_session=True, stdout=subprocess.PIPE, text=True)  # fmt: skip
+    deadline = time.monotonic() + 300
+    while (not log.exists() or len(log.read_text().splitlines()) < 3) and time.monotonic() < deadline:
+        time.sleep(0.02)
+    os.killpg(process.pid, signal.SIGTERM)
+    out, _ = process.communicate(timeout=120)
+    assert process.returncode == 0 and "resumes with --resume" in out
+    stopped_at = int(read_checkpoint(run / "last.pt")["step"])
+    assert 2 <= stopped_at < 8, "the run was not stopped part way"
+    subprocess.run([sys.executable, "-c", _TRAIN_SCRIPT, str(tiny_dataset), str(run), "--resume"], check=True)
+    assert int(read_checkpoint(run / "last.pt")["step"]) == 8
+
+
 def test_training_killed_with_sigkill_and_resumed_ends_with_the_same_weights(tiny_dataset, tmp_path):
     whole, killed = tmp_path / "whole", tmp_path / "killed"
     subprocess.run([sys.executable, "-c", _TRAIN_SCRIPT, str(tiny_dataset), str(whole)], check=True)

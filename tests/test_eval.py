@@ -179,6 +179,19 @@ def test_tless_objects_are_scored_with_adi_by_default_as_the_bop_toolkit_does(te
     assert target_rows(plain, [(0, 26)])[0].per_instance.ad_all[0] == 0.0
 
 
+def test_the_reports_first_line_says_which_convention_and_that_the_folders_name_chose_it(test_set, tmp_path):
+    from cornet.eval.report import write_report
+
+    estimates = _half_turn_estimates(test_set, 26)
+    unknown = score_estimates(test_set, estimates, [(0, 26)], min_visib=0.0)  # a folder called tless_like
+    first = write_report(tmp_path / "a", unknown, [(0, 26)], "t").splitlines()[2]
+    assert first.startswith("AD{D|I}: ADI for objects with symmetries")
+    assert "'tless_like' is not a dataset the BOP toolkit lists" in first and "--dataset-name (e.g. tless)" in first
+    named = score_estimates(test_set, estimates, [(0, 26)], min_visib=0.0, dataset_name="tless")
+    first = write_report(tmp_path / "b", named, [(0, 26)], "t").splitlines()[2]
+    assert first.startswith("AD{D|I}: ADI for every object") and "named 'tless' with --dataset-name" in first
+
+
 def test_symmetric_convention_choices_and_bad_values():
     tless = ad_convention(None, "tless", lambda obj_id: False)
     assert tless.name == "bop" and all(tless.is_symmetric(i) for i in range(1, 31))

@@ -4,7 +4,13 @@ stopped run completes there."""
 from __future__ import annotations
 
 import math
+import os
 import random
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
 
 import pytest
 from conftest import hide_package
@@ -93,3 +99,46 @@ def test_an_evaluation_on_ray_gives_the_same_estimates_and_resumes(local_ray, tm
     resumed = run_evaluation(dataset, tasks, tmp_path / "ray", ray="auto", progress=False)
     assert _csv_without_times(resumed) == _csv_without_times(here)
     assert len(log.read_text().splitlines()) == 2
+
+
+def _children(pid: int) -> set[int]:
+    found = set()
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue  # ended while we looked
+        if int(fields[1]) == pid:
+            found.add(int(stat.parent.name))
+    return found
+
+
+def _alive(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except OSError:
+        return False
+    return state != "Z"  # a zombie has stopped; only its exit status waits to be read
+
+
+@pytest.mark.skipif(not os.path.isdir("/proc/self"), reason="reads processes from /proc (Linux)")
+def test_a_pool_stopped_with_sigterm_stops_its_workers():
+    # Two workers that would sleep ten minutes each; the parent is stopped as a scheduler stops a job.
+    script = "import time; from cornet.parallel import run_tasks; list(run_tasks(time.sleep, [600, 600], None, (), 2))"
+    parent = subprocess.Popen([sys.executable, "-c", script])
+    try:
+        deadline = time.monotonic() + 60
+        while len(workers := _children(parent.pid)) < 3 and time.monotonic() < deadline:  # 2 workers, 1 tracker
+            time.sleep(0.2)
+        assert len(workers) >= 2, "the pool did not start"
+        time.sleep(1.0)  # the tasks handed out
+        parent.send_signal(signal.SIGTERM)
+        assert parent.wait(timeout=30) == 128 + signal.SIGTERM
+        deadline = time.monotonic() + 10
+        while any(_alive(p) for p in workers) and time.monotonic() < deadline:
+            time.sleep(0.2)
+        assert not any(_alive(p) for p in workers)
+    finally:
+        parent.kill()
+        for pid in _children(parent.pid):
+            os.kill(pid, signal.SIGKILL)

@@ -688,7 +688,7 @@ def _add_estimate(sub) -> None:
             "Find a new object in an image from its CAD model alone: detect corners (shipped "
             "detector, or --detections), match them with the model's 3D corners, refine, score "
             "against the image gradients. Writes the poses as JSON (R row-major, t in mm, score, "
-            "inliers) and an overlay with each pose's 3D box and outline."
+            "confidence, inliers) and an overlay of the best pose."
         ),
     )
     p.add_argument("--model", required=True, help="CAD mesh in mm (PLY, OBJ, STL)")
@@ -699,7 +699,8 @@ def _add_estimate(sub) -> None:
     p.add_argument("--detections", help="detections JSON from `cornet detect` (default: run the detector)")
     p.add_argument("--checkpoint", help="detector checkpoint (default: the shipped one)")
     p.add_argument("--out", default="poses.json", help="JSON output (default: %(default)s)")
-    p.add_argument("--overlay", help="overlay PNG")
+    p.add_argument("--overlay", help="overlay PNG: the best pose outlined, with its score and confidence")
+    p.add_argument("--overlay-all", action="store_true", help="draw the other returned poses too, faint")
     p.add_argument("--max-poses", type=int, default=5, help="poses to keep, best first (default: %(default)s)")
     p.add_argument(
         "--corner-noise",
@@ -878,14 +879,10 @@ def _run_estimate(args) -> int:
     )
     print(f"detection {result.detection_seconds:.2f} s, pose {result.pose_seconds[1]:.2f} s -> {args.out}")
     if args.overlay:
-        from cornet.draw import ESTIMATE_COLOR, draw_detections, draw_pose, label
+        from cornet.draw import draw_estimates
         from cornet.io import write_image
 
-        canvas = draw_detections(image, result.detections)
-        for rank, hypothesis in enumerate(poses):
-            draw_pose(canvas, model, hypothesis.pose, camera, ESTIMATE_COLOR if rank == 0 else (120, 160, 255))
-        if poses:
-            label(canvas, f"best: score {poses[0].score:.2f}, {poses[0].inliers} corners", (8, 20))
+        canvas = draw_estimates(image, model, camera, poses, result.detections, others=args.overlay_all)
         write_image(args.overlay, canvas)
         print(f"overlay -> {args.overlay}")
     return 0
@@ -903,7 +900,10 @@ def _add_eval(sub) -> None:
             "rate at IoU > 0.4, per image and per instance), BOP 2019 AR (MSSD, MSPD, VSD when depth "
             "exists), recall curves and overlays. With --results, score any method's BOP CSV the same "
             "way. AD{D|I} follows the BOP toolkit's conventions by default (on T-LESS every object "
-            "is scored with ADI; the points are the vertices of models_eval/); the report states them."
+            "is scored with ADI; the points are the vertices of models_eval/); the report states them "
+            "in its first line. The dataset is known by its folder's name: a T-LESS copy in a folder "
+            "not called tless is scored as an unknown dataset (ADI only for objects with symmetries) "
+            "unless --dataset-name tless says what it is."
         ),
     )
     p.add_argument("--dataset", required=True, help="BOP dataset folder (e.g. a T-LESS download)")
@@ -927,7 +927,8 @@ def _add_eval(sub) -> None:
     )
     p.add_argument(
         "--dataset-name",
-        help="the BOP name of the dataset, e.g. tless, lmo, ycbv (default: the dataset folder's name)",
+        help="the BOP name of the dataset, e.g. tless, lmo, ycbv, which picks the AD{D|I} convention (default: the "
+        "dataset folder's name; a folder the BOP toolkit does not know gets ADI only for objects with symmetries)",
     )
     p.add_argument(
         "--points",

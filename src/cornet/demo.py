@@ -12,7 +12,7 @@ from pathlib import Path
 
 from cornet.assets import NEW_OBJECTS, TLESS_MODELS
 from cornet.detector.infer import Detector
-from cornet.draw import ESTIMATE_COLOR, GT_COLOR, draw_detections, draw_pose, label
+from cornet.draw import OBJECT_COLORS, draw_contour, draw_corner_dots, faint, label, outline, tag
 from cornet.eval.conventions import ad_convention
 from cornet.eval.metrics import add, adi, mask_iou
 from cornet.io import write_image, write_json
@@ -50,8 +50,10 @@ def demo_settings(image_scale: float = 1.0) -> SceneSettings:
         distractor_instances=(2, 2),
         primitives=(1, 1),
         each_object_once=True,
-        occlusion="low",
-        distance_mm=(650.0, 750.0),
+        # Framed so that the new objects are in view: 4.5 of 5 over seeds 0-19 (the seed's
+        # success not looked at), against 1.5 at 0.65-0.75 m with the "low" spread.
+        occlusion="medium",
+        distance_mm=(900.0, 1000.0),
         elevation_deg=(40.0, 60.0),
         label_corners=False,
         image_scale=image_scale,
@@ -79,11 +81,17 @@ def run_demo(
     # T-LESS's convention, as `cornet eval` applies it: every object is scored with ADI.
     convention = ad_convention("bop", "tless")
     reports, poses_json = [], []
-    canvas = draw_detections(scene.rgb, result.detections)
+    # The picture: each object's estimated outline in its own colour, named, with its error;
+    # the truth and the detected corners faint beneath.
+    canvas = faint(scene.rgb, draw_corner_dots(scene.rgb, result.detections), 0.6)
+    truths = canvas.copy()
     for target in targets:
-        model = target.model
         truth = next(o for o in scene.spec.objects if o.obj_id == target.obj_id)
-        draw_pose(canvas, model, truth.pose, camera, GT_COLOR)
+        draw_contour(truths, outline(target.model, truth.pose, camera), (255, 255, 255), 1)
+    canvas = faint(canvas, truths, 0.55)
+    for k, target in enumerate(targets):
+        model, color = target.model, OBJECT_COLORS[k % len(OBJECT_COLORS)]
+        truth = next(o for o in scene.spec.objects if o.obj_id == target.obj_id)
         symmetric = convention.is_symmetric(target.obj_id)
         points = model.sample_points(2000, seed=0)
         hypotheses = result.poses[target.obj_id]
@@ -93,20 +101,25 @@ def run_demo(
             error = (adi if symmetric else add)(R, t, truth.pose.R, truth.pose.t, points)
             depth, _ = get_renderer().render_depth_normals([model, model], [best.pose, truth.pose], [camera] * 2)
             iou = mask_iou(depth[0] > 0, depth[1] > 0)
-            draw_pose(canvas, model, best.pose, camera, ESTIMATE_COLOR)
+            draw_contour(canvas, depth[0] > 0, color, 2)
+            share = 100 * error / model.diameter
+            tag(canvas, f"{target.obj_id}: {share:.0f}% {'right' if share < 100 * CORRECT_SHARE else 'wrong'}",
+                depth[0] > 0, color)  # fmt: skip
             poses_json.append(
                 {"obj_id": target.obj_id, "R": R.ravel().round(8).tolist(), "t": t.round(4).tolist(),
                  "score": round(best.score, 4), "inliers": best.inliers}
             )  # fmt: skip
         else:
             best, error, iou = None, float("inf"), 0.0
+            tag(canvas, f"{target.obj_id}: no pose", outline(model, truth.pose, camera), color)
         reports.append(
             ObjectReport(
                 target.obj_id, best is not None, error, "ADI" if symmetric else "ADD", model.diameter, iou,
                 result.pose_seconds[target.obj_id], best.inliers if best else 0, best.score if best else 0.0,
             )
         )  # fmt: skip
-    label(canvas, "green: ground truth   blue: cornet's estimate   lines: detected corners", (8, 20))
+    label(canvas, "colour: cornet's estimate, its AD{D|I} error in % of the diameter   white: truth   "
+          "dots: corners", (8, 20))  # fmt: skip
     write_image(out / "scene.png", scene.rgb)
     write_image(out / "overlay.png", canvas)
     write_json(

@@ -15,6 +15,8 @@ CONVEX_COLOR = (255, 210, 0)
 CONCAVE_COLOR = (230, 0, 230)
 GT_COLOR = (40, 220, 40)
 ESTIMATE_COLOR = (40, 110, 255)
+# One colour per object in a picture of several (RGB), apart from each other and from grey parts.
+OBJECT_COLORS = ((255, 60, 60), (255, 200, 0), (0, 200, 255), (220, 80, 255), (80, 255, 80), (255, 130, 0))
 BOX_EDGES = (
     (0, 1),
     (2, 3),
@@ -144,13 +146,77 @@ def draw_detections(image: np.ndarray, detections, max_count: int = 200) -> np.n
     return canvas
 
 
+def faint(image: np.ndarray, drawn: np.ndarray, opacity: float) -> np.ndarray:
+    """``image`` (H, W, 3) with what ``drawn`` (a copy of it, drawn on) changed, at ``opacity``
+    in [0, 1]: context that must not hide the answer."""
+    changed = np.any(drawn != image, axis=2, keepdims=True)
+    mixed = image.astype(np.float32) * (1 - opacity) + drawn.astype(np.float32) * opacity
+    return np.where(changed, mixed.round().astype(np.uint8), image)
+
+
+def draw_corner_dots(image: np.ndarray, detections, radius: int = 2) -> np.ndarray:
+    """A copy of ``image`` with each detected corner's apex as a dot, its shade its score."""
+    canvas = image.copy()
+    for i in range(len(detections)):
+        shade = int(120 + 135 * float(detections.scores[i]))
+        cv2.circle(canvas, _point(detections.points[i, 0]), radius, (shade, shade, 0), -1, cv2.LINE_AA)
+    return canvas
+
+
+def outline(model: CadModel, pose: Pose, camera: Camera) -> np.ndarray:
+    """The model's silhouette at ``pose``: (H, W) bool."""
+    depth, _ = get_renderer().render_depth_normals([model], [pose], [camera])
+    return depth[0] > 0
+
+
+def tag(image: np.ndarray, text: str, mask: np.ndarray, color) -> np.ndarray:
+    """``text`` on a dark box above the silhouette ``mask`` (H, W), kept inside the image, its
+    first letters in ``color`` by a swatch (in place)."""
+    ys, xs = np.nonzero(mask)
+    if not len(xs):
+        return image
+    (width, height), _ = cv2.getTextSize(text, cv2.FONT_HERSHEY_SIMPLEX, 0.5, 1)
+    x = int(np.clip(xs.mean() - width / 2, 14, image.shape[1] - width - 4))
+    y = int(np.clip(ys.min() - 8, height + 4, image.shape[0] - 4))
+    label(image, text, (x, y))
+    cv2.rectangle(image, (x - 13, y - height - 3), (x - 4, y + 2), color, cv2.FILLED)
+    return image
+
+
+def draw_estimates(
+    image: np.ndarray, model: CadModel, camera: Camera, poses: list, detections=None, others: bool = False
+) -> np.ndarray:
+    """``cornet estimate --overlay``: a copy of ``image`` with the best of ``poses`` (each with
+    ``.pose``, ``.score``, ``.confidence``, ``.inliers``) outlined and boxed in
+    ``ESTIMATE_COLOR``, its score and confidence written at the top; the detected corners as
+    faint dots; with ``others``, the other poses faint."""
+    canvas = image if detections is None else faint(image, draw_corner_dots(image, detections), 0.6)
+    if others and len(poses) > 1:
+        drawn = canvas.copy()
+        for hypothesis in poses[1:]:
+            draw_contour(drawn, outline(model, hypothesis.pose, camera), (255, 255, 255), 1)
+        canvas = faint(canvas, drawn, 0.45)
+    else:
+        canvas = canvas.copy()
+    if not poses:
+        return label(canvas, "no pose found", (8, 20))
+    best = poses[0]
+    mask = outline(model, best.pose, camera)
+    draw_box(canvas, model, best.pose, camera, ESTIMATE_COLOR, 1)
+    draw_contour(canvas, mask, ESTIMATE_COLOR, 2)
+    text = f"best of {len(poses)}: score {best.score:.2f}, confidence {best.confidence:.2f}, {best.inliers} corners"
+    label(canvas, text, (20, 20))
+    (_, height), _ = cv2.getTextSize(text, cv2.FONT_HERSHEY_SIMPLEX, 0.5, 1)
+    cv2.rectangle(canvas, (7, 20 - height - 3), (16, 22), ESTIMATE_COLOR, cv2.FILLED)  # the colour it is drawn in
+    return canvas
+
+
 def draw_pose(
     image: np.ndarray, model: CadModel, pose: Pose, camera: Camera, color, contour: bool = True
 ) -> np.ndarray:
     """Draw a pose on ``image`` (in place): the model's 3D bounding box and its outline."""
     if contour:
-        depth, _ = get_renderer().render_depth_normals([model], [pose], [camera])
-        draw_contour(image, depth[0] > 0, color, 1)
+        draw_contour(image, outline(model, pose, camera), color, 1)
     return draw_box(image, model, pose, camera, color, 2)
 
 

@@ -13,8 +13,11 @@ the dataset of ``eval``): one machine, or a shared filesystem. Ray is an optiona
 
 from __future__ import annotations
 
+import contextlib
 import multiprocessing
+import signal
 import socket
+import threading
 from collections.abc import Callable, Iterable, Iterator
 from typing import Any
 
@@ -113,8 +116,28 @@ def run_tasks(
         for task in tasks:
             yield function(task)
         return
-    with spawn_pool(workers, initializer, initargs) as pool:
+    with _stopped_by_sigterm(), spawn_pool(workers, initializer, initargs) as pool:
         yield from pool.imap_unordered(function, tasks)
+
+
+@contextlib.contextmanager
+def _stopped_by_sigterm() -> Iterator[None]:
+    """SIGTERM, while inside, raises SystemExit(143) as Ctrl-C raises KeyboardInterrupt: the
+    pool's ``with`` then terminates its workers. Left to the default action, SIGTERM ends this
+    process alone and the workers search on at full CPU until they next report. Each result
+    already recorded stays, so the run resumes."""
+    if threading.current_thread() is not threading.main_thread():
+        yield  # signal handlers belong to the main thread
+        return
+
+    def stop(signum, frame):
+        raise SystemExit(128 + signum)
+
+    previous = signal.signal(signal.SIGTERM, stop)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
 
 
 def spawn_pool(workers: int, initializer: Callable | None = None, initargs: tuple = ()):

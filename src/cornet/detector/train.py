@@ -263,6 +263,14 @@ class StopFlag:
             signal.signal(sig, handler)
 
 
+def _leave_stop_signals_to_the_trainer(worker_id: int) -> None:
+    """A data-loading worker ignores SIGINT and SIGTERM: sent to the whole process group
+    (Ctrl-C, a scheduler, ``pkill -f``), they would kill it mid-batch, and the trainer would
+    fail on the lost worker instead of saving its step. The loader ends its workers itself."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+
+
 TRAINABLE = ("all", "points")
 
 
@@ -438,6 +446,7 @@ def _train(settings: TrainSettings, resume: bool, progress: bool, ranks: distrib
                 sampler=order,
                 collate_fn=collate,
                 num_workers=settings.workers,
+                worker_init_fn=_leave_stop_signals_to_the_trainer,
                 drop_last=True,
                 # Its own generator: a loader made at a resume must not draw from the global
                 # RNG that the RPN's sampling uses, or a resumed run would part from the original.

@@ -181,7 +181,7 @@ def recall_curves_png(results: list[InstanceResult], targets: list[tuple[int, in
 def write_report(out: Path, scores: Scores, targets: list[tuple[int, int]], title: str) -> str:
     """table.md, table.csv, recall.png under ``out``; returns the markdown."""
     rows = target_rows(scores, targets)
-    markdown = f"# {title}\n\n" + markdown_table(rows, scores)
+    markdown = f"# {title}\n\n{scores.convention_line()}\n\n" + markdown_table(rows, scores)
     write_bytes(out / "table.md", markdown.encode())
     write_bytes(out / "table.csv", csv_table(rows).encode())
     write_bytes(out / "recall.png", recall_curves_png(scores.instances, targets))

@@ -105,6 +105,12 @@ class Scores:
     points: str  # how the ADD/ADI/MSSD/MSPD point sets were taken, for the report
     skipped: list[str]  # targets that could not be scored, each with its reason
     min_visib: float
+    naming: str = ""  # where the dataset's BOP name, which picks the convention, came from
+
+    def convention_line(self) -> str:
+        """The report's first line: the AD{D|I} convention and why it is this one."""
+        why = f"; {self.naming}" if self.naming else ""
+        return f"AD{{D|I}}: {self.convention.description}{why}."
 
 
 class SymmetrySource:
@@ -180,6 +186,7 @@ def score_estimates(
     symmetries = SymmetrySource(dataset)
     name = dataset_name.lower() if dataset_name else bop_name(dataset.root.name)
     convention = ad_convention(symmetric, name, symmetries.has_symmetries)
+    naming = dataset_naming(dataset.root.name, dataset_name, name, symmetric)
     renderer = get_renderer()
     point_sets: dict[int, np.ndarray] = {}
     instance_results: list[InstanceResult] = []
@@ -237,7 +244,21 @@ def score_estimates(
         f"the vertices of {dataset.eval_models_dir.name}/ as stored" if points == "vertices"
         else f"{points_per_model} points sampled evenly over each model's surface"
     )  # fmt: skip
-    return Scores(instance_results, image_results, convention, described, skipped, min_visib)
+    return Scores(instance_results, image_results, convention, described, skipped, min_visib, naming)
+
+
+def dataset_naming(folder: str, given: str | None, name: str | None, symmetric: str | None) -> str:
+    """Why the convention is the one it is: --symmetric, --dataset-name, or the folder's name
+    (a T-LESS copy in a folder not called ``tless`` is scored as an unknown dataset)."""
+    if symmetric is not None:
+        return f"chosen with --symmetric {symmetric}"
+    if given:
+        return f"the dataset named {given!r} with --dataset-name"
+    if name:
+        return f"the dataset taken for BOP's {name!r} from its folder's name (--dataset-name to name it otherwise)"
+    return (f"the folder name {folder!r} is not a dataset the BOP toolkit lists, so objects with symmetries are "
+            "scored with ADI; if it is a copy of one (e.g. T-LESS, where BOP scores every object with ADI), "
+            "name it with --dataset-name (e.g. tless)")  # fmt: skip
 
 
 def bop19_images(dataset: BopDataset) -> dict[int, list[int]] | None:

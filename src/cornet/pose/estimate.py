@@ -68,110 +68,68 @@ from cornet.threads import run_beside, thread_map
 
 @dataclass(frozen=True)
 class PoseSettings:
+    """The pose search's settings. Each comment gives the reason; the measurements behind the
+    values are in docs/pose_settings.md."""
+
     spacing: float = 20.0
     inlier_tolerance: float = 0.3
-    # How much more the apex counts than each other control point: the shipped detector places
-    # apexes to a few pixels and the six other points to ~14 px. With these three settings
-    # bench/single_object.py finds 12% of 60 clean scenes, against 7% with (0.25, 1, (1, 1)).
+    # The detector places apexes to a few pixels, the six other points to ~14 px.
     apex_weight: float = 3.0
-    # A second pool of hypotheses whose inliers lean on the apexes (ransac.match_detections):
-    # the apex within apex_tolerance × size, the arms within apex_tolerance / arm_factor.
-    # None: the 7-point rule alone. With simulated detections of T-LESS 7, 8, 20, 26, 29
-    # (bench/pose_noise.py, 3 scenes each, no image refinement) the two pools find 87% at
-    # noise (3, 8) px and 47% at (4, 14), against 73% and 0% for the 7-point pool alone.
+    # A second pool whose inliers lean on the apexes (ransac.match_detections): the apex within
+    # apex_tolerance × size, the arms within apex_tolerance / arm_factor; None: the 7-point
+    # pool alone (0% found at noise (4, 14) px against 47% with both).
     arm_factor: float | None = 0.5
     apex_tolerance: float = 0.4
     apex_refine_weight: float = 3.0  # the apex's weight in the refinement of that pool
-    # Inlier tolerance factors of the refinement rounds. Two rounds, (3.0, 1.0), halve the
-    # refinement's time (bench/pose.py) but find 68 / 44% at noise (4, 14) / (6, 20) px
-    # (bench/pose_noise.py) against 74 / 56%.
+    # Inlier tolerance factors of the refinement rounds; two rounds halve its time and find
+    # fewer among rough corners.
     refine_schedule: tuple[float, ...] = (3.0, 2.0, 1.5, 1.0)
     min_inliers: int = 1
     cluster_angle_deg: float = 10.0
     cluster_distance: float = 0.05  # × diameter
     max_clustered: int = 3000
-    # The search's three budgets: clusters refined (max_refined), poses scored against the
-    # image (max_scored), poses refined against it (image_refine_top). Among the shipped
-    # detector's false detections a wrong pose collects more chance inliers than the true
-    # one: on the first 120 scenes of bench/single_object.py a pose within 10% of the
-    # diameter was made in 19 of the 72 missed scenes but ranked 33rd to 298th by its
-    # inliers, past the 32 scored, and in 15 more the close hypotheses ranked up to 2500th
-    # of a pool, past the 128 clusters each pool refined. (512, 256, 36) find 54% of those
-    # scenes against 40% with (256, 32, 12, ``fast()``), and the rendered protocol 0.315 AR
-    # against 0.246, at 2.5 times the search's time (bench/pose.py; docs/protocol_history.md).
+    # The three budgets: clusters refined, poses scored against the image, poses refined
+    # against it. Among false detections a wrong pose collects more chance inliers than the
+    # true one, which smaller budgets cut off (54% of the single-object scenes against 40%).
     max_refined: int = 512
-    # Each detection's matching errors are divided by its detector score to this power
-    # (``ransac.match_detections``): a detection the detector doubts must fit closer, and
-    # supports its pose less. 0: scores ignored. With the shipped detector, 1 found 47.1% of
-    # the 240 scenes of bench/single_object.py against 43.3%, but lost detections in the
-    # cluttered rendered protocol (45.8 and 37.3% detected on its two draws against 48.3
-    # and 43.5%; AR 0.244 and 0.209 against 0.246 and 0.227), where occluded corners score low.
+    # Matching errors divided by the detection's score to this power (0: scores ignored):
+    # finds more alone in a clean scene, fewer in clutter, where occluded corners score low.
     score_exponent: float = 0.0
     max_scored: int = 256
-    # The ranking is multiplied by the colour separation of each pose's silhouette to this
-    # power (cornet.pose.separation; 0: not at all). Among the shipped detector's false
-    # detections, wrong poses whose outlines cross the object find its edges and the plane's
-    # texture as well as the true pose finds the object's: on the first 120 scenes of
-    # bench/single_object.py the separation of the scored poses within 10% of the diameter
-    # had a median of 0.83, that of the poses over 30% off 0.02.
+    # The ranking times the colour separation of each pose's silhouette to this power
+    # (cornet.pose.separation): a wrong outline that crosses the object finds edges as well
+    # as the true one but holds the object's colours on both of its sides.
     separation_exponent: float = 1.0
     nms_iou: float = 0.5
-    # Poses of one instance (renderings overlapping by more than nms_iou) whose ranking is
-    # within this of the best one's are more than the image can tell apart (refined against
-    # it, a pose a few millimetres off the truth, or a near-symmetric one, scores up to ~0.03
-    # above the truth): the one whose projected apexes explain the detected ones best wins
-    # (a truncated quadratic over all detections, in units of the corners' noise,
-    # ImageRefineSettings.corner_noise_px). None: the ranking alone.
+    # Poses of one instance ranked within this of the best are more than the image can tell
+    # apart (a pose a few mm off scores up to ~0.03 above the truth): the one whose projected
+    # apexes explain the detected ones best wins (None: the ranking alone).
     tie_margin: float | None = 0.03
     max_results: int = 10
     score_crop: tuple[int, int] = (160, 120)
     score_mesh_cell: float = 0.015  # × diameter: simplification of the rendered model
     orientation_score: bool = True
-    # Best-ranked distinct poses refined against the image's edges (0: none). A pose near the
-    # truth often ranks low until the image has refined it (a rough corner's pose is ~15° off,
-    # and its edges miss the image's): on the rendered protocol's scenes (seed 7, 40 images a
-    # scene, the shipped detector), 181 of 470 instances had a scored pose within 10% of the
-    # diameter, ranked anywhere from 1st to 29th of 32; refining the best 3 / 6 / 12 / all 32
-    # left 96 / 100 / 112 / 118 instances within 10%, at 1.25 / 1.38 / 1.71 / 3.0 s a search.
-    # With 256 scored, 36 (see max_refined).
+    # Best-ranked distinct poses refined against the image's edges (0: none): a pose near the
+    # truth often ranks low until the image has refined it.
     image_refine_top: int = 36
-    # The best results (after the suppression) are refined against the image again from their
-    # depth times each of these factors, and the best-scoring restart kept where the corners
-    # allow it (cornet.pose.depth_restart): the shipped detector's arms come out short, so its
-    # poses lie too far, and the edges hardly pull them nearer.
+    # The best results refined again from their depth times each factor, the best restart
+    # kept where the corners allow it (cornet.pose.depth_restart): the detector's arms come
+    # out short, its poses too far, and edges hardly pull them nearer.
     depth_restarts: tuple[float, ...] = (0.8, 0.87, 0.94)
     depth_restart_top: int = 1
-    # The best-ranked distinct poses of each restarted instance (silhouettes overlapping by
-    # more than nms_iou) restarted, not its best alone: a wrong pose the image refined far
-    # may lead an instance whose true pose only a restart brings home. bench/single_object.py
-    # (the tracing harness): 1 found 179 of its 240 scenes, 2 and 3 182 (the same; none
-    # lost), 5 183; the restarts took 0.22 s a search with 2 against 0.12–0.18 s with 1 and
-    # 0.27 s with 3 (bench/pose.py's 30 × 40), and in make demo's crowded scene 2 cost 10–25%
-    # of the search.
+    # The best distinct poses of each restarted instance, not its best alone: a wrong pose
+    # the image refined far may lead an instance whose true pose only a restart brings home.
     depth_restart_per_instance: int = 2
-    # A second search that tries the mirrored relabellings too (label_orders "any"), its
-    # results merged with the first's by confidence, each instance once: the shipped detector
-    # reads a quarter of the corners it finds in a mirrored order, and which poses a search
-    # reaches among false detections depends on which of them it counts as inliers.
-    # bench/single_object.py (the tracing harness): 202 of its 240 scenes against 182, the
-    # second search alone 175; the rendered protocol AR 0.488 against 0.445 (the five-object
-    # detector 0.487 against 0.443). It costs 1.7–2.3 times the search's time (bench/pose.py),
-    # 2.3 times in the protocol's clutter. On a later machine's rendering of the 240 scenes,
-    # 196 against 177 (21 gained, 2 lost); the second search with smaller budgets
-    # (max_scored 64, image_refine_top 12) found 185 in 0.70 times the time, losing 11 and
-    # gaining none, so it keeps the first's. For a cyclic detector only (an "any"
-    # detector's one search tries them already); ``fast()`` leaves it out.
+    # A second search counting the mirrored relabellings too ("any"), merged by confidence:
+    # the detector reads a quarter of its corners mirrored (202 of 240 single-object scenes
+    # against 182, at about twice the time). For a cyclic detector only; fast() leaves it out.
     mirrored_search: bool = True
     image_refine: ImageRefineSettings = field(default_factory=ImageRefineSettings)
     # The relabellings of a detection tried ("cyclic": I, Σ1, Σ2; "any": the mirrored ones
     # too, for a detector that was trained to label corners in either handedness).
     label_orders: str = "cyclic"
-    # First poses only from the CAD corners with at least this many convex edges, where the
-    # model has any (0: from all); the others still count as inliers. The shipped detector
-    # reads corners with one convex edge or none at 17–19 px against 7 px for outer ones, but
-    # leaving them out (2) found about as many: bench/single_object.py 42.5% of 240 scenes
-    # against 40%, the rendered protocol AR 0.254 against 0.248 and 65.5% within 10% against
-    # 66.7%; and fewer where every kind is read alike (bench/pose_noise.py 80% against 87%).
+    # First poses only from CAD corners with at least this many convex edges (0: all); the
+    # others still count as inliers. Leaving the poorly read ones out gained nothing.
     seed_min_convex_edges: int = 0
 
     def __post_init__(self) -> None:
@@ -193,12 +151,9 @@ class PoseSettings:
         return LABEL_ORDERS[self.label_orders]
 
     def fast(self) -> PoseSettings:
-        """These settings with the budgets before 2026-12-20 (256 clusters refined, 32 poses
-        scored, 12 refined against the image) and one pass of the image refinement's rounds
-        (``ImageRefineSettings.passes``): several times faster (bench/pose.py), and finds
-        fewer among false detections (bench/single_object.py: these budgets found 43% of its
-        240 scenes before the ranking by colour separation, the defaults 75.8%), and no
-        mirrored search (``mirrored_search``)."""
+        """Smaller budgets (256 clusters refined, 32 poses scored, 12 refined against the image),
+        one pass of the image refinement's rounds and no mirrored search: several times faster
+        (bench/pose.py), and finds fewer among false detections (docs/pose_settings.md)."""
         return replace(self, max_refined=256, max_scored=32, image_refine_top=12, mirrored_search=False,
                        image_refine=replace(self.image_refine, passes=1))  # fmt: skip
 

@@ -60,67 +60,42 @@ from cornet.threads import get_threads, thread_map
 
 @dataclass(frozen=True)
 class ImageRefineSettings:
+    """The refinement against the image's edges. Each comment gives the reason; the
+    measurements behind the values are in docs/pose_settings.md."""
+
     search_px: tuple[float, ...] = (32.0, 24.0, 16.0, 10.0, 6.0, 4.0)  # half-length of the lines per round
-    # The rounds of ``search_px`` run this many times over. From 10% of the diameter off, one
-    # pass often ends with part of the outline still off the image's edges, beyond the reach
-    # of the narrow last rounds; a second pass's wide rounds find them from there. With the
-    # best-scoring end of a pass kept (refine_where_better), bench/single_object.py finds 150
-    # of its 240 scenes against 143 with one pass (78 and 72 of the first 120, 72 and 71 of
-    # the next), at about a third more time a search.
+    # The rounds of ``search_px`` run this many times over: from 10% of the diameter off, one
+    # pass often ends with part of the outline beyond the narrow last rounds' reach.
     passes: int = 2
     crop: tuple[int, int] = (240, 180)  # rendering window, pixels (the model is scaled to fit)
     max_points: int = 300  # correspondence lines per round
     huber_px: float = 2.0
-    # Gauss–Newton steps on one set of correspondences. One step per round left poses short of
-    # the edges: from 15° and 10% of the diameter off, 75% came back within 10% with one step,
-    # 85% with three (bench/image_refine_basin.py); the rendering, not the step, is the cost.
+    # Gauss–Newton steps on one set of correspondences: one left poses short of the edges;
+    # the rendering, not the step, is the cost.
     steps_per_round: int = 3
     # A rendering's outline samples serve the next rounds until the camera, seen from the
-    # model, has moved by more than this angle (degrees) since it was rendered (where the
-    # outline runs depends on the camera's centre in the model's frame alone; a round that
-    # renders costs about twice one that does not); 0: every round renders. At 1° the
-    # refinement of bench/pose.py's searches (30 corners × 40 detections) took 0.38–0.59 s
-    # instead of 0.55–0.72 s, runs alternating; the basin of bench/image_refine_basin.py (40
-    # scenes) stayed as it was, and of the protocol's 470 instances (see
-    # PoseSettings.image_refine_top) 112 ended within 10% against 113 at 0° (both with
-    # PoseSettings.tie_margin). At 2–4° the refinement from a pose 6° off drifted in depth on
-    # some scenes (tests/test_image_refine.py).
+    # model, has moved by more than this (degrees; 0: every round renders): the outline
+    # depends on the camera's centre in the model's frame alone, and rendering is half a
+    # round's cost. Beyond ~2° the refinement drifts in depth.
     rerender_deg: float = 1.0
     # Poses refined together that have come within this angle (degrees) and distance (mm) of
     # one refined before them follow it from there on (one rendering and one set of lines for
-    # both): of the twelve refined per search in bench/pose.py, a fifth of the pairs end that
-    # close. None: each pose to its own end.
+    # both). None: each pose to its own end.
     merge_within: tuple[float, float] | None = (0.5, 1.0)
     min_lines: int = 12  # fewer usable lines than this: stop (the pose is left as it is)
-    # Lines whose two sides' colours separate by at least this (the mean probability of the
-    # object's colours a few pixels inside the split minus outside) are placed by colour
-    # (search_outline_by_colour); None: by the image's gradient alone. From the true pose and
-    # from 15° and 10% of the diameter off, 50 scenes of T-LESS 7, 8, 20, 26, 29 (those of
-    # bench/pose_noise.py): 49 and 36 come back within 10% of the diameter, against 46 and 30
-    # by the gradient alone.
+    # Lines whose two sides' colours separate by at least this are placed by colour
+    # (search_outline_by_colour), so a crease inside the object does not pass for its
+    # outline; None: by the image's gradient alone.
     colour_contrast: float | None = 0.3
-    # The least noise (σ, pixels) assumed of the detected corners: of their apexes, and of
-    # their other control points, whatever their residuals at the pose found from them say.
-    # RANSAC keeps the detections its pose fits best, so those residuals understate a
-    # detector's noise: on the rendered protocol (scripts/tless_protocol.py) the inlier apexes
-    # of a pose 13% of the diameter off were 0.4–1.0 px from it and 1.4–5.5 px from the true
-    # pose, and the corners refused the image's refinement onto the truth. The defaults are
-    # the shipped detector's on unseen objects (``cornet train --eval-only``: apexes 4.1 px,
-    # the seven points 11.4 px median; σ = median / 1.177): its arms never hold a pose, its
-    # apexes hold it to within their noise. A more precise detector should say so: precise
-    # corners hold a pose's depth, which edges hardly fix.
+    # The least noise (σ, pixels) assumed of the detected corners, apexes and other control
+    # points, whatever their residuals say: RANSAC keeps the detections its pose fits best, so
+    # residuals understate a detector's noise. The shipped detector's on unseen objects; a
+    # more precise detector should say so, since precise corners hold a pose's depth.
     corner_noise_px: tuple[float, float] = (3.5, 9.7)
     # A refinement whose score beats its start's by more than this is kept whatever the
-    # corners say (None: the corners always decide). The corners' test judges a refined pose
-    # by the detections its start explained, and a wrong start's are chance matches among
-    # false detections, which the truth explains less well: on the first 120 scenes of
-    # bench/single_object.py, 12 of the 42 objects missed had been refined to within 10% of
-    # the diameter and refused, the best of those ends in each scene scoring 0.28–0.57 above
-    # its start, where refused refinements that went further wrong gained 0.12 median (0.28
-    # at the 95th percentile). With it the search finds 179 of that bench's 240 scenes
-    # against 150 (margins 0.1 and 0 found as many of the first 120 as 0.2). The depth
-    # restarts (cornet.pose.depth_restart) stay the corners' to refuse: depth is what edges
-    # hardly fix, and what precise corners hold.
+    # corners say (None: the corners always decide): a wrong start's corners are chance
+    # matches that the truth explains less well. The depth restarts stay the corners' to
+    # refuse: depth is what edges hardly fix.
     image_overrules_corners_by: float | None = 0.2
 
     def __post_init__(self) -> None:
