@@ -1064,8 +1064,9 @@ def _add_demo(sub) -> None:
         description=(
             "Make a synthetic scene of T-LESS objects 7, 8, 20, 26, 29 (never used in training) "
             "among training objects and clutter, detect corners with the shipped detector, "
-            "estimate each object's pose, and write scene.png, overlay.png (ground truth green, "
-            "estimate blue, detected corners) and poses.json; print each object's AD{D|I} error, "
+            "estimate each object's pose, and write scene.png, overlay.png (each estimate's outline in "
+            "its own colour with its error, the truth white, detected corners as dots) and poses.json; "
+            "print each object's AD{D|I} error, "
             "detection IoU and time."
         ),
     )

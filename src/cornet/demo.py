@@ -80,15 +80,15 @@ def run_demo(
 
     # T-LESS's convention, as `cornet eval` applies it: every object is scored with ADI.
     convention = ad_convention("bop", "tless")
-    reports, poses_json = [], []
+    reports, poses_json, tags = [], [], []
     # The picture: each object's estimated outline in its own colour, named, with its error;
     # the truth and the detected corners faint beneath.
     canvas = faint(scene.rgb, draw_corner_dots(scene.rgb, result.detections), 0.6)
     truths = canvas.copy()
     for target in targets:
         truth = next(o for o in scene.spec.objects if o.obj_id == target.obj_id)
-        draw_contour(truths, outline(target.model, truth.pose, camera), (255, 255, 255), 1)
-    canvas = faint(canvas, truths, 0.55)
+        draw_contour(truths, outline(target.model, truth.pose, camera), (255, 255, 255), 2)
+    canvas = faint(canvas, truths, 0.7)
     for k, target in enumerate(targets):
         model, color = target.model, OBJECT_COLORS[k % len(OBJECT_COLORS)]
         truth = next(o for o in scene.spec.objects if o.obj_id == target.obj_id)
@@ -104,14 +104,14 @@ def run_demo(
             draw_contour(canvas, depth[0] > 0, color, 2)
             share = 100 * error / model.diameter
             tag(canvas, f"{target.obj_id}: {share:.0f}% {'right' if share < 100 * CORRECT_SHARE else 'wrong'}",
-                depth[0] > 0, color)  # fmt: skip
+                depth[0] > 0, color, tags)  # fmt: skip
             poses_json.append(
                 {"obj_id": target.obj_id, "R": R.ravel().round(8).tolist(), "t": t.round(4).tolist(),
                  "score": round(best.score, 4), "inliers": best.inliers}
             )  # fmt: skip
         else:
             best, error, iou = None, float("inf"), 0.0
-            tag(canvas, f"{target.obj_id}: no pose", outline(model, truth.pose, camera), color)
+            tag(canvas, f"{target.obj_id}: no pose", outline(model, truth.pose, camera), color, tags)
         reports.append(
             ObjectReport(
                 target.obj_id, best is not None, error, "ADI" if symmetric else "ADD", model.diameter, iou,

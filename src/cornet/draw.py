@@ -169,15 +169,22 @@ def outline(model: CadModel, pose: Pose, camera: Camera) -> np.ndarray:
     return depth[0] > 0
 
 
-def tag(image: np.ndarray, text: str, mask: np.ndarray, color) -> np.ndarray:
-    """``text`` on a dark box above the silhouette ``mask`` (H, W), kept inside the image, its
-    first letters in ``color`` by a swatch (in place)."""
+def tag(image: np.ndarray, text: str, mask: np.ndarray, color, taken: list | None = None) -> np.ndarray:
+    """``text`` on a dark box above the silhouette ``mask`` (H, W), kept inside the image, a
+    swatch of ``color`` before it (in place). ``taken``: the boxes (x0, y0, x1, y1) of tags
+    drawn before, which this one moves down past; its own is appended."""
     ys, xs = np.nonzero(mask)
     if not len(xs):
         return image
     (width, height), _ = cv2.getTextSize(text, cv2.FONT_HERSHEY_SIMPLEX, 0.5, 1)
     x = int(np.clip(xs.mean() - width / 2, 14, image.shape[1] - width - 4))
     y = int(np.clip(ys.min() - 8, height + 4, image.shape[0] - 4))
+    taken = [] if taken is None else taken
+    while any(x - 13 < b[2] and b[0] < x + width + 3 and y - height - 3 < b[3] and b[1] < y + 4 for b in taken):
+        y += height + 8
+    if y > image.shape[0] - 4:
+        return image  # no room left
+    taken.append((x - 13, y - height - 3, x + width + 3, y + 4))
     label(image, text, (x, y))
     cv2.rectangle(image, (x - 13, y - height - 3), (x - 4, y + 2), color, cv2.FILLED)
     return image
