@@ -18,7 +18,6 @@ from cornet.eval.metrics import add, adi, mask_iou
 from cornet.io import write_image, write_json
 from cornet.mesh import MeshWarning
 from cornet.pipeline import Target, run_image
-from cornet.render import get_renderer
 from cornet.synth.dataset import SceneMaker, SynthJob
 from cornet.synth.scene import SceneSettings
 
@@ -84,14 +83,14 @@ def run_demo(
     # The picture: each object's estimated outline in its own colour, named, with its error;
     # the truth and the detected corners faint beneath.
     canvas = faint(scene.rgb, draw_corner_dots(scene.rgb, result.detections), 0.6)
-    truths = canvas.copy()
-    for target in targets:
-        truth = next(o for o in scene.spec.objects if o.obj_id == target.obj_id)
-        draw_contour(truths, outline(target.model, truth.pose, camera), (255, 255, 255), 2)
-    canvas = faint(canvas, truths, 0.7)
-    for k, target in enumerate(targets):
+    truths = [next(o for o in scene.spec.objects if o.obj_id == target.obj_id) for target in targets]
+    truth_masks = [outline(target.model, truth.pose, camera) for target, truth in zip(targets, truths, strict=True)]
+    drawn = canvas.copy()
+    for mask in truth_masks:
+        draw_contour(drawn, mask, (255, 255, 255), 2)
+    canvas = faint(canvas, drawn, 0.7)
+    for k, (target, truth, truth_mask) in enumerate(zip(targets, truths, truth_masks, strict=True)):
         model, color = target.model, OBJECT_COLORS[k % len(OBJECT_COLORS)]
-        truth = next(o for o in scene.spec.objects if o.obj_id == target.obj_id)
         symmetric = convention.is_symmetric(target.obj_id)
         points = model.sample_points(2000, seed=0)
         hypotheses = result.poses[target.obj_id]
@@ -99,19 +98,19 @@ def run_demo(
             best = hypotheses[0]
             R, t = best.pose.R, best.pose.t
             error = (adi if symmetric else add)(R, t, truth.pose.R, truth.pose.t, points)
-            depth, _ = get_renderer().render_depth_normals([model, model], [best.pose, truth.pose], [camera] * 2)
-            iou = mask_iou(depth[0] > 0, depth[1] > 0)
-            draw_contour(canvas, depth[0] > 0, color, 2)
+            mask = outline(model, best.pose, camera)
+            iou = mask_iou(mask, truth_mask)
+            draw_contour(canvas, mask, color, 2)
             share = 100 * error / model.diameter
             tag(canvas, f"{target.obj_id}: {share:.0f}% {'right' if share < 100 * CORRECT_SHARE else 'wrong'}",
-                depth[0] > 0, color, tags)  # fmt: skip
+                mask, color, tags)  # fmt: skip
             poses_json.append(
                 {"obj_id": target.obj_id, "R": R.ravel().round(8).tolist(), "t": t.round(4).tolist(),
                  "score": round(best.score, 4), "inliers": best.inliers}
             )  # fmt: skip
         else:
             best, error, iou = None, float("inf"), 0.0
-            tag(canvas, f"{target.obj_id}: no pose", outline(model, truth.pose, camera), color, tags)
+            tag(canvas, f"{target.obj_id}: no pose", truth_mask, color, tags)
         reports.append(
             ObjectReport(
                 target.obj_id, best is not None, error, "ADI" if symmetric else "ADD", model.diameter, iou,

@@ -116,7 +116,7 @@ def run_tasks(
         for task in tasks:
             yield function(task)
         return
-    with _stopped_by_sigterm(), spawn_pool(workers, initializer, initargs) as pool:
+    with spawn_pool(workers, initializer, initargs) as pool:
         yield from pool.imap_unordered(function, tasks)
 
 
@@ -140,14 +140,17 @@ def _stopped_by_sigterm() -> Iterator[None]:
         signal.signal(signal.SIGTERM, previous)
 
 
+@contextlib.contextmanager
 def spawn_pool(workers: int, initializer: Callable | None = None, initargs: tuple = ()):
-    """``multiprocessing.Pool(workers, initializer, initargs)`` of spawned processes (a GL
-    context must not cross a fork), each searching poses with its share of the cores'
-    threads (``cornet.threads.share_cores``): ``workers`` processes of two threads each on
-    two cores would contend."""
-    return multiprocessing.get_context("spawn").Pool(
+    """``with multiprocessing.Pool(workers, initializer, initargs) as pool`` of spawned
+    processes (a GL context must not cross a fork), each searching poses with its share of the
+    cores' threads (``cornet.threads.share_cores``): ``workers`` processes of two threads each
+    on two cores would contend. A SIGTERM while it is open terminates the workers too."""
+    context = multiprocessing.get_context("spawn")
+    with _stopped_by_sigterm(), context.Pool(
         workers, initializer=_init_sharing_cores, initargs=(workers, initializer, *initargs)
-    )
+    ) as pool:
+        yield pool
 
 
 def _init_sharing_cores(processes: int, initializer: Callable | None, *initargs) -> None:
