@@ -15,7 +15,13 @@ import torch
 from conftest import kill_part_way_and_resume
 
 from cornet.corners import LABEL_ORDERS, MIRRORED, PERMUTATIONS
-from cornet.data.corner_dataset import CornerTrainingSet, collate, crop_corners, read_corner_samples
+from cornet.data.corner_dataset import (
+    CornerTrainingSet,
+    collate,
+    crop_corners,
+    read_corner_samples,
+    read_training_samples,
+)
 from cornet.detector.checkpoint import CheckpointError, load_model, read_checkpoint, save_checkpoint
 from cornet.detector.model import (
     CONFIDENCE_WEIGHT,
@@ -35,6 +41,7 @@ from cornet.detector.model import (
 )
 from cornet.detector.train import TrainSettings, _initialise_from, append_csv, evaluate, train
 from cornet.errors import CornetError
+from cornet.io import InputError
 
 TINY = DetectorConfig(fpn_channels=32, head_hidden=128, point_hidden=64, anchor_sizes=(24, 48, 96, 192))
 
@@ -163,6 +170,22 @@ def test_a_hard_corner_weight_on_labels_without_convex_edges_is_refused(tiny_dat
     settings = TrainSettings(data=str(old), out=str(tmp_path / "run"), steps=1, hard_corner_weight=3.0)
     with pytest.raises(CornetError, match="convex edges"):
         train(settings, progress=False)
+
+
+def test_several_training_datasets_are_mixed_and_must_share_their_spacing(tiny_dataset, tmp_path):
+    one, spacing = read_corner_samples(tiny_dataset)
+    other = tmp_path / "other"
+    shutil.copytree(tiny_dataset, other)
+    mixed, mixed_spacing = read_training_samples((str(tiny_dataset), str(other)))
+    assert mixed_spacing == spacing
+    copies = [other / s.rgb_path.relative_to(tiny_dataset) for s in one]
+    assert [s.rgb_path for s in mixed] == [s.rgb_path for s in one] + copies
+    for path in other.glob("train_synth/*/scene_corners.json"):
+        labels = json.loads(path.read_text())
+        labels["spacing"] = spacing / 2
+        path.write_text(json.dumps(labels))
+    with pytest.raises(InputError, match=f"{other}: spacing {spacing / 2} mm differs"):
+        read_training_samples((str(tiny_dataset), str(other)))
 
 
 def test_label_boxes_are_moved_and_scaled_by_a_share_of_their_size_each_copy_apart():

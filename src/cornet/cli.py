@@ -363,7 +363,12 @@ def _add_train(sub) -> None:
             "(share of positives detected, apex error, arm angle and length) by visible fraction."
         ),
     )
-    p.add_argument("--data", help="training dataset (from cornet synth)")
+    p.add_argument(
+        "--data",
+        action="append",
+        default=[],
+        help="training dataset (from cornet synth); repeat it to mix several, e.g. plain and --photo scenes",
+    )
     p.add_argument("--out", help="run folder, e.g. runs/NAME")
     p.add_argument(
         "--val",
@@ -496,7 +501,7 @@ def _run_train(args) -> int:
     if not args.data or not args.out:
         raise CornetError("training needs --data and --out (or --eval-only)")
     settings = TrainSettings(
-        data=args.data,
+        data=args.data[0] if len(args.data) == 1 else tuple(args.data),
         out=args.out,
         val=tuple(args.val),
         steps=args.steps,

@@ -115,6 +115,23 @@ def read_corner_samples(
     return samples, float(spacing)
 
 
+def read_training_samples(roots: str | Path | tuple[str | Path, ...]) -> tuple[list[CornerSample], float]:
+    """The samples of one or several datasets, in the order given (a mix of looks, e.g. plain and
+    ``--photo`` scenes, trains on both); returns (samples, their common control-point spacing)."""
+    roots = (roots,) if isinstance(roots, (str, Path)) else tuple(roots)
+    if not roots:
+        raise InputError("no training dataset given")
+    samples, spacing = read_corner_samples(roots[0])
+    for root in roots[1:]:
+        more, other = read_corner_samples(root)
+        if other != spacing:
+            raise InputError(
+                f"{root}: spacing {other} mm differs from {roots[0]}'s {spacing} mm; mix datasets of one spacing"
+            )
+        samples.extend(more)
+    return samples, spacing
+
+
 def augment_photometric(image: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     """Colour jitter, blur, sensor noise and JPEG artefacts (RGB uint8 in and out)."""
     out = image.astype(np.float32)

@@ -29,7 +29,13 @@ import numpy as np
 import torch
 from torch.utils.data import DataLoader
 
-from cornet.data.corner_dataset import CornerSample, CornerTrainingSet, collate, read_corner_samples
+from cornet.data.corner_dataset import (
+    CornerSample,
+    CornerTrainingSet,
+    collate,
+    read_corner_samples,
+    read_training_samples,
+)
 from cornet.detector import distributed
 from cornet.detector.checkpoint import CheckpointError, detector_config, read_checkpoint, save_checkpoint
 from cornet.detector.metrics import BreakdownRow, DetectionTally, PointBreakdown
@@ -42,7 +48,7 @@ LOSS_NAMES = ("loss_objectness", "loss_rpn_box_reg", "loss_classifier", "loss_bo
 
 @dataclass(frozen=True)
 class TrainSettings:
-    data: str
+    data: str | tuple[str, ...]  # one dataset, or several mixed (their images shuffled together)
     out: str
     val: tuple[str, ...] = ()
     steps: int = 40000
@@ -306,7 +312,8 @@ def train(settings: TrainSettings, resume: bool = False, progress: bool = True) 
 def _train(settings: TrainSettings, resume: bool, progress: bool, ranks: distributed.Ranks, device: str) -> dict:
     run = Path(settings.out)
     torch.set_num_threads(settings.threads)
-    samples, spacing = read_corner_samples(settings.data)
+    samples, spacing = read_training_samples(settings.data)
+    data_name = settings.data if isinstance(settings.data, str) else " + ".join(settings.data)
     val_sets = {Path(v).name: read_corner_samples(v)[0] for v in settings.val}
     for name, (_, val_spacing) in ((Path(v).name, read_corner_samples(v)) for v in settings.val):
         if val_spacing != spacing:
@@ -325,7 +332,7 @@ def _train(settings: TrainSettings, resume: bool, progress: bool, ranks: distrib
         raise CornetError(f"--hard-corner-weight must be > 0, got {settings.hard_corner_weight}")
     if settings.hard_corner_weight != 1.0 and any(s.convex_edges is None for s in samples):
         raise CornetError(
-            f"{settings.data}: its corner labels do not tell the corners' convex edges (a dataset made before "
+            f"{data_name}: its corner labels do not tell the corners' convex edges (a dataset made before "
             "2026-12-18), which --hard-corner-weight needs: make it again with `cornet synth` (the same seed "
             "gives the same images and labels), or leave --hard-corner-weight at 1"
         )
@@ -394,7 +401,7 @@ def _train(settings: TrainSettings, resume: bool, progress: bool, ranks: distrib
     images_per_step = settings.batch_size * ranks.world
     steps_per_epoch = len(dataset) // images_per_step
     if steps_per_epoch == 0:
-        raise CornetError(f"{settings.data}: {len(dataset)} images, fewer than one step's {images_per_step}")
+        raise CornetError(f"{data_name}: {len(dataset)} images, fewer than one step's {images_per_step}")
 
     def save() -> None:
         rng_states = distributed.gather_rng_states(ranks)  # on every rank: a collective call
