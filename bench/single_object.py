@@ -3,7 +3,7 @@
     python bench/single_object.py [--scenes 12] [--first-scene 0] [--checkpoint PT] [--refiner PT]
                                   [--score-threshold 0.3] [--label-orders cyclic|any]
                                   [--seed-min-convex-edges K] [--score-exponent G]
-                                  [--separation-exponent E] [--no-mirrored-search]
+                                  [--separation-exponent E] [--no-mirrored-search] [--depth]
 
 For each of the T-LESS objects 7, 8, 20, 26, 29 (never seen in training), renders
 ``--scenes`` scenes with that object alone on a textured plane (no clutter, no occlusion,
@@ -11,7 +11,9 @@ camera 0.6–0.7 m away, 35–55° above the plane), runs the shipped detector a
 search, and prints per object: the share found within 10% of the diameter (AD{D|I}), the
 share where some returned hypothesis is within 10% (the ranking's ceiling), the recall of
 the visible corners (a detection whose apex lies within 8 px of a labelled apex) and the
-median control-point error of those detections.
+median control-point error of those detections. With ``--depth``, the scenes' depth images
+(a structured-light camera's, ``cornet.synth.depth_sensor``) go to the search too, and the
+depth stage's seconds per search are printed.
 """
 
 from __future__ import annotations
@@ -72,6 +74,7 @@ def main() -> None:
         "--mirrored-search", action=argparse.BooleanOptionalAction,
         help="PoseSettings.mirrored_search (default: the search's)",
     )  # fmt: skip
+    parser.add_argument("--depth", action="store_true", help="give the search the scenes' depth images (RGB-D)")
     args = parser.parse_args()
     warnings.simplefilter("ignore", MeshWarning)
     detector = Detector(args.checkpoint, score_threshold=args.score_threshold, refiner=args.refiner)
@@ -89,6 +92,8 @@ def main() -> None:
     print(f"{'object':>6} {'found':>6} {'ceiling':>7} {'corner recall':>13} {'point error px':>14}")
     totals = np.zeros(4)
     all_errors: list[float] = []
+    search_seconds: list[float] = []
+    depth_seconds: list[float] = []
     for obj_id in OBJECTS:
         found = ceiling = labelled = recalled = 0
         errors: list[float] = []
@@ -99,7 +104,10 @@ def main() -> None:
             scene = maker.make(0, 0)
             model, truth, labels = maker.models[obj_id], scene.spec.objects[0], scene.labels[0]
             target = Target(obj_id, model, maker.corners[obj_id])
-            result = run_image(scene.rgb, scene.spec.camera, [target], detector, settings=settings)
+            depth = scene.depth if args.depth else None
+            result = run_image(scene.rgb, scene.spec.camera, [target], detector, settings=settings, depth=depth)
+            search_seconds.append(result.pose_seconds[obj_id])
+            depth_seconds.append(result.stages[obj_id].depth)
             if symmetries is None:  # the same model in every scene of this object
                 points, symmetries = model.sample_points(1000, seed=0), find_symmetries(model).discrete
             pose_errors = [
@@ -122,6 +130,8 @@ def main() -> None:
     print(
         f"{'all':>6} {totals[0] / n:>6.0%} {totals[1] / n:>7.0%} {totals[3] / max(totals[2], 1):>13.0%} {median:>14.1f}"
     )
+    print(f"search: {np.median(search_seconds):.2f} s median, {np.percentile(search_seconds, 90):.2f} s p90", end="")
+    print(f"; of it the depth stage {np.median(depth_seconds):.2f} s median" if args.depth else "")
 
 
 if __name__ == "__main__":

@@ -1,7 +1,7 @@
 """CorNet's T-LESS protocol (Table 1) on rendered test scenes, end to end.
 
     python scripts/tless_protocol.py --out results/protocol [--images 20] [--checkpoint PT] [--refiner PT] [--repeats 3]
-                                     [--no-mirrored-search]
+                                     [--no-mirrored-search] [--depth]
 
 1. renders one test scene per T-LESS test scene of the paper (02 ... 15), with its target
    objects (7, 8, 20, 26, 29: never seen in training) among training objects and clutter,
@@ -12,7 +12,9 @@
    moved by 0.01 px (``cornet eval --jitter-px``, seeds 1 … N − 1; OUT/jitter_K/), and writes
    OUT/spread.md: each run's averages and their mean and spread. The pose search's discrete
    choices (which poses are refined, scored, kept) turn such a change into a different result
-   for some images; differences between two searches smaller than that spread are not evidence.
+   for some images; differences between two searches smaller than that spread are not evidence;
+5. with ``--depth``, the evaluation uses the scenes' depth images, drawn with a structured-light
+   camera's faults (``cornet.synth.depth_sensor``): ``cornet eval --depth``.
 
 These are rendered scenes, not T-LESS's photographs. On a real T-LESS download the same
 evaluation is:  cornet eval --dataset PATH/tless --split test_primesense --out results/tless
@@ -43,6 +45,7 @@ def main() -> int:
         "--mirrored-search", action=argparse.BooleanOptionalAction,
         help="the pose search with its mirrored search beside it (cornet eval --mirrored-search; default: on)",
     )  # fmt: skip
+    parser.add_argument("--depth", action="store_true", help="RGB-D: cornet eval --depth on the scenes' depth")
     parser.add_argument(
         "--repeats", type=int, default=1, help="evaluations, all but the first jittered (default: %(default)s)"
     )
@@ -64,6 +67,8 @@ def main() -> int:
         command += ["--refiner", args.refiner]
     if args.mirrored_search is not None:
         command += ["--mirrored-search" if args.mirrored_search else "--no-mirrored-search"]
+    if args.depth:
+        command += ["--depth"]
     runs = [out] + [out / f"jitter_{k}" for k in range(1, args.repeats)]
     for k, run in enumerate(runs):
         jitter = ["--jitter-px", str(JITTER_PX), "--jitter-seed", str(k)] if k else []

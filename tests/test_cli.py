@@ -105,6 +105,55 @@ def test_estimate_command_with_given_detections_writes_poses_and_overlay(tmp_pat
     assert np.allclose(best["t"], pose.t, atol=3.0)
     assert np.abs(np.array(best["R"]).reshape(3, 3) - pose.R).max() < 0.02
     assert (tmp_path / "overlay.png").stat().st_size > 10000
+    assert "depth_agreement" not in best
+
+
+def test_estimate_with_a_depth_image_aligns_the_pose_to_it_and_refuses_bad_depth(tmp_path, tless_models, capsys):
+    import cv2
+
+    from cornet.corners import PERMUTATIONS, extract_corners
+    from cornet.geometry import Camera, Pose, axis_angle_to_matrix, project
+    from cornet.render import RenderObject, TexturedPlane, get_renderer
+
+    model = tless_models[26]
+    corners = extract_corners(model)
+    K = np.array([[1075.65, 0, 360], [0, 1073.9, 270], [0, 0, 1]])
+    camera = Camera(K, 720, 540)
+    pose = Pose(axis_angle_to_matrix([1.0, -0.6, 0.3], 2.2), np.array([10.0, -5.0, 700.0]))
+    table = TexturedPlane(np.full((8, 8, 3), 150, np.uint8), Pose(np.eye(3), [0.0, 0.0, 900.0]))
+    rendering = get_renderer().render([RenderObject(model, pose)], camera, plane=table)
+    write_image(tmp_path / "image.png", rendering.rgb)
+    noisy = rendering.depth + np.random.default_rng(0).normal(0, 1.0, rendering.depth.shape) * (rendering.depth > 0)
+    cv2.imwrite(str(tmp_path / "depth.png"), np.round(noisy / 0.1).astype(np.uint16))  # BOP: 0.1 mm units
+    (tmp_path / "camera.json").write_text(json.dumps({"cam_K": K.ravel().tolist(), "depth_scale": 0.1}))
+    apex_cam = pose.apply(corners.apex)
+    facing = np.flatnonzero(np.sum((corners.outward @ pose.R.T) * -apex_cam, axis=1) > 0)
+    # Rough corners, their pose some millimetres off: the depth brings it home.
+    points = project(corners.control_points(20.0)[facing], pose, camera)
+    points += np.random.default_rng(1).normal(0, 2.0, points.shape)
+    detections = {"spacing": 20.0, "detections": [
+        {"box": [0, 0, 1, 1], "score": 0.9, "control_points": p[PERMUTATIONS[k % 3]].tolist()}
+        for k, p in enumerate(points)
+    ]}  # fmt: skip
+    (tmp_path / "detections.json").write_text(json.dumps(detections))
+    args = ["estimate", "--model", str(tless_model_path(26)), "--image", str(tmp_path / "image.png"),
+            "--camera", str(tmp_path / "camera.json"), "--detections", str(tmp_path / "detections.json"),
+            "--out", str(tmp_path / "poses.json"), "--max-poses", "3", "--fast"]  # fmt: skip
+    assert main([*args, "--depth", str(tmp_path / "depth.png")]) == 0
+    best = json.loads((tmp_path / "poses.json").read_text())["poses"][0]
+    vertices = model.vertices
+    found = Pose(np.array(best["R"]).reshape(3, 3), np.array(best["t"]))
+    assert np.linalg.norm(found.apply(vertices) - pose.apply(vertices), axis=1).mean() < 1.0
+    assert best["depth_agreement"] > 0.8
+    # The camera file's depth scale (0.1 mm) read as 1 mm puts the part 7 m away: still in reach;
+    # as 1000 mm, kilometres away: refused, naming the file.
+    capsys.readouterr()
+    assert main([*args, "--depth", str(tmp_path / "depth.png"), "--depth-scale", "1000"]) == 2
+    assert "depth.png: its median depth with depth scale 1000.0" in capsys.readouterr().err
+    assert main([*args, "--depth", str(tmp_path / "image.png")]) == 2
+    assert "image.png: a depth image is one channel of 16-bit" in capsys.readouterr().err
+    assert main([*args, "--depth-scale", "0.1"]) == 2
+    assert "--depth-scale goes with --depth" in capsys.readouterr().err
 
 
 def test_eval_command_scores_a_results_csv(tmp_path, capsys):

@@ -307,6 +307,29 @@ def test_a_run_resumed_with_the_mirrored_search_told_otherwise_is_refused(tmp_pa
         read_progress(plain, mirrored_search=True)
 
 
+def test_an_evaluation_with_depth_says_so_refuses_to_mix_with_one_without_and_needs_the_depth_images(
+    test_set, tmp_path
+):
+    import shutil
+
+    from cornet.data.bop import BopDataset
+    from cornet.eval.run import image_tasks, run_evaluation
+
+    tasks = image_tasks(test_set, [(0, 26)], None)[:1]
+    (entry,) = run_evaluation(test_set, tasks, tmp_path / "rgbd", workers=1, progress=False, mirrored_search=False,
+                              depth=True)  # fmt: skip
+    assert entry["depth"] is True and entry["estimates"]
+    with pytest.raises(InputError, match=r"estimates\.jsonl: written with depth, this run has none.*--depth"):
+        run_evaluation(test_set, tasks, tmp_path / "rgbd", workers=1, progress=False, mirrored_search=False)
+    colour_only = tmp_path / "colour_only"
+    shutil.copytree(test_set.root, colour_only)
+    for folder in colour_only.glob(f"{test_set.split}/*/depth"):
+        shutil.rmtree(folder)
+    without = BopDataset(colour_only, test_set.split)
+    with pytest.raises(InputError, match=r"--depth: 1 of the 1 images have no depth image .*leave --depth out"):
+        run_evaluation(without, tasks, tmp_path / "none", workers=1, progress=False, mirrored_search=False, depth=True)
+
+
 def test_an_evaluation_in_two_processes_records_each_image_once_and_resumes_without_redoing_any(test_set, tmp_path):
     from cornet.eval.run import estimates_of, image_tasks, run_evaluation
 

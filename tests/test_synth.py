@@ -204,3 +204,20 @@ def test_stable_resting_puts_each_part_on_a_face_under_its_centre_of_mass():
     assert np.mean([r for seed in range(3) for r in _rests_on_its_support(anyhow, seed, models)]) < 0.5
     with pytest.raises(ValueError, match="resting must be one of any, stable"):
         SceneSettings(resting="upright")
+
+
+def test_the_structured_light_depth_changes_the_depth_written_and_nothing_else():
+    perfect = SceneSettings(objects=(26,), instances=(2, 2), primitives=(0, 1))
+    camera_like = SceneSettings(objects=(26,), instances=(2, 2), primitives=(0, 1), depth_sensor="structured-light")
+    a = SceneMaker(SynthJob(perfect, images=1, seed=3), TLESS_MODELS).make(0, 0)
+    b = SceneMaker(SynthJob(camera_like, images=1, seed=3), TLESS_MODELS).make(0, 0)
+    again = SceneMaker(SynthJob(camera_like, images=1, seed=3), TLESS_MODELS).make(0, 0)
+    assert np.array_equal(a.rgb, b.rgb) and np.array_equal(a.masks_visib, b.masks_visib)
+    assert [c.points.tolist() for c in a.labels] == [c.points.tolist() for c in b.labels]  # labels see the truth
+    assert np.array_equal(b.depth, again.depth)  # its own seeded draws
+    holes = (a.depth > 0) & (b.depth == 0)
+    assert 0.005 < holes.mean() < 0.2
+    both = (a.depth > 0) & (b.depth > 0)
+    assert 0.5 < np.std(b.depth[both] - a.depth[both]) < 10.0
+    with pytest.raises(ValueError, match="depth_sensor must be one of perfect, structured-light"):
+        SceneSettings(depth_sensor="lidar")

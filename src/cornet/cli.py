@@ -270,6 +270,14 @@ def _add_synth(sub) -> None:
         "table (text, labels, markers, keys, grids, screens; never labelled), shadows, a camera model (noise, blur, "
         "vignetting, white balance, demosaicing, JPEG)",
     )
+    p.add_argument(
+        "--depth-sensor",
+        default="structured-light",
+        choices=["structured-light", "perfect"],
+        help="the depth images written: a Primesense-like camera's (noise growing with distance, disparity "
+        "steps, holes at depth edges, grazing and dark surfaces) or the renderer's perfect depth (default: "
+        "%(default)s)",
+    )
     p.add_argument("--no-corner-labels", action="store_true", help="skip corner labels (test sets)")
     p.add_argument("--split", default="train_synth", help="split folder name (default: %(default)s)")
     p.add_argument("--images-per-scene", type=int, default=25, help="images per scene folder (default: %(default)s)")
@@ -317,6 +325,7 @@ def _synth_job(args):
             random_parts=args.random_parts,
             random_part_share=args.random_part_share,
             random_part_family=args.random_part_family,
+            depth_sensor=args.depth_sensor,
         )
     except ValueError as error:  # the settings' own checks, e.g. a share outside [0, 1]
         raise CornetError(f"synth: {error}") from None
@@ -754,6 +763,19 @@ def _add_estimate(sub) -> None:
         "whatever the detected corners say; `none`: the corners always decide, for a detector whose corners are "
         "precise (default: 0.2, ImageRefineSettings.image_overrules_corners_by)",
     )
+    p.add_argument(
+        "--depth",
+        metavar="PNG",
+        help="the depth image registered to --image (a 16-bit PNG as BOP stores it): the poses are then aligned "
+        "to it by ICP and ranked by how well they agree with it",
+    )
+    p.add_argument(
+        "--depth-scale",
+        type=float,
+        metavar="MM_PER_UNIT",
+        help="millimetres per unit of the depth PNG (BOP's depth_scale; default: the --camera file's depth_scale, "
+        "else 1: a PNG in mm)",
+    )
     p.add_argument("--scale", type=float, help="factor from the model file's unit to mm")
     p.add_argument("--device", default="cpu", help="cpu or cuda (default: %(default)s)")
     _add_runtime(p)
@@ -822,6 +844,20 @@ def estimate_settings(args, detections_file: dict | None, detector) -> PoseSetti
     return replace(settings, max_results=args.max_poses)
 
 
+def _estimate_depth(args, camera):
+    """``--depth`` read in mm (``--depth-scale``, else the camera file's depth_scale, else 1),
+    or None without it."""
+    if args.depth is None:
+        if args.depth_scale is not None:
+            raise CornetError("--depth-scale goes with --depth, the depth image it scales")
+        return None
+    from cornet.data.bop import read_depth_scale
+    from cornet.depth import read_depth
+
+    scale = args.depth_scale if args.depth_scale is not None else read_depth_scale(args.camera)
+    return read_depth(args.depth, camera, scale)
+
+
 def _overrule_margin(text: str) -> float | None:
     """``--image-overrules-corners-by``: a number (ImageRefineSettings checks its range), or `none`."""
     if text.strip().lower() == "none":
@@ -852,7 +888,8 @@ def _run_estimate(args) -> int:
         detector = Detector(args.checkpoint, args.device, runtime=args.runtime, refiner=args.refiner,
                             scales=parse_scales(args.scales))  # fmt: skip
     settings = estimate_settings(args, data, detector)
-    result = run_image(image, camera, [target], detector, detections, settings)
+    depth = _estimate_depth(args, camera)
+    result = run_image(image, camera, [target], detector, detections, settings, depth=depth)
     poses = result.poses[1]
     write_json(
         args.out,
@@ -871,6 +908,7 @@ def _run_estimate(args) -> int:
                     "separation": round(p.separation, 5),
                     "confidence": round(p.confidence, 5),
                     "inliers": p.inliers,
+                    **({"depth_agreement": round(p.depth_agreement, 5)} if p.depth_agreement is not None else {}),
                 }
                 for p in poses
             ],
@@ -959,6 +997,13 @@ def _add_eval(sub) -> None:
         help="the pose search with a second search of the detections' mirrored orders beside it (see cornet estimate "
         "--help; default: on, PoseSettings.mirrored_search): a run of its own, another --out",
     )
+    p.add_argument(
+        "--depth",
+        action="store_true",
+        help="align each pose to the split's depth images by ICP and rank by the agreement with them (RGB-D; off by "
+        "default, even where the split has depth/, since the paper's protocol and its table are of colour alone): "
+        "a run of its own, another --out",
+    )
     _add_workers(p)
     p.add_argument("--overlays", type=int, default=3, help="overlay images per target (default: %(default)s)")
     p.add_argument("--min-visib", type=float, default=0.1, help="skip instances less visible (default: %(default)s)")
@@ -1011,13 +1056,13 @@ def _run_eval(args) -> int:
         entries = run_evaluation(
             dataset, tasks, out, args.checkpoint, args.workers, args.device, runtime=args.runtime, ray=args.ray,
             refiner=args.refiner, jitter=jitter, mirrored_search=args.mirrored_search,
-            scales=parse_scales(args.scales),
+            scales=parse_scales(args.scales), depth=args.depth,
         )
         estimates = estimates_of(entries)
         csv_path = write_results(out / f"cornet_{dataset.root.name}-{args.split}.csv", estimates)
         print(f"BOP results -> {csv_path}")
         images = evaluated_images(tasks)
-        title = f"cornet on {dataset.root.name}/{args.split}"
+        title = f"cornet on {dataset.root.name}/{args.split}" + (", with depth (RGB-D)" if args.depth else "")
         seconds = [e["time"] for e in entries]
         detection = [e["detection_seconds"] for e in entries]
         print(

@@ -309,6 +309,12 @@ def rotation_angle(R_a: np.ndarray, R_b: np.ndarray) -> np.ndarray:
     return np.arccos(np.clip(cos, -1.0, 1.0))
 
 
+def poses_near(a: Pose, b: Pose, angle_deg: float, distance: float) -> bool:
+    """Whether poses ``a`` and ``b`` are within ``angle_deg`` of rotation and ``distance`` (mm)
+    of translation of each other."""
+    return bool(np.degrees(rotation_angle(a.R, b.R)) < angle_deg and np.linalg.norm(a.t - b.t) < distance)
+
+
 def look_at(eye: np.ndarray, target: np.ndarray, up: np.ndarray) -> Pose:
     """The world-to-camera pose of a camera at ``eye`` looking at ``target``.
 

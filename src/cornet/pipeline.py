@@ -1,4 +1,5 @@
-"""The whole path for one image: corners detected once, then poses for each target object.
+"""The whole path for one image: corners detected once, then poses for each target object,
+aligned to the depth image and ranked by it where one is given (``cornet.pose.depth_refine``).
 
 ``run_image`` is a pure function of (image, camera, targets, detector weights) → poses, so
 evaluation maps it over images in a process pool (or a cluster engine) unchanged.
@@ -12,11 +13,13 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from cornet.corners import Corners, extract_corners
+from cornet.depth import check_depth
 from cornet.detector.infer import Detections, Detector
 from cornet.errors import CornetError
 from cornet.geometry import Camera
 from cornet.mesh import CadModel
 from cornet.pose import PoseHypothesis, PoseSettings, StageTimes, estimate_poses
+from cornet.pose.depth_refine import DepthSettings, rank_with_depth
 from cornet.pose.score import image_gradients
 
 # Detections the pose search is given, best-scored first: all the shipped detector returns
@@ -61,10 +64,15 @@ def run_image(
     detections: Detections | None = None,
     settings: PoseSettings | None = None,
     max_detections: int = MAX_DETECTIONS,
+    depth: np.ndarray | None = None,
+    depth_settings: DepthSettings | None = None,
 ) -> ImageResult:
     """Detect corners (unless ``detections`` are given) and estimate each target's poses from
-    the ``max_detections`` best-scored detections."""
+    the ``max_detections`` best-scored detections; with ``depth`` (H, W) mm of the same camera
+    (0 where none; ``cornet.depth.read_depth``), align them to it and rank them by it."""
     camera.check_image(image)
+    if depth is not None:
+        check_depth(depth, camera)
     start = time.perf_counter()
     if detections is None:
         if detector is None:
@@ -81,8 +89,15 @@ def run_image(
         stages = StageTimes()
         start = time.perf_counter()
         result.poses[target.obj_id] = estimate_poses(
-            target.model, target.corners, chosen.points, image, camera, settings, stages, gradient, chosen.scores
-        )
+            target.model, target.corners, chosen.points, image, camera, settings, stages, gradient, chosen.scores,
+            depth, depth_settings,
+        )  # fmt: skip
+        if depth is not None:
+            begin = time.perf_counter()
+            result.poses[target.obj_id] = rank_with_depth(
+                result.poses[target.obj_id], target.model, image, camera, depth, settings, depth_settings, gradient
+            )
+            stages.depth = time.perf_counter() - begin
         result.pose_seconds[target.obj_id] = time.perf_counter() - start
         result.stages[target.obj_id] = stages
     return result

@@ -171,6 +171,16 @@ def read_camera_file(path: str | Path, width: int, height: int) -> Camera:
     return Camera(K, width, height)
 
 
+def read_depth_scale(path: str | Path) -> float:
+    """The ``depth_scale`` (mm per depth unit) of a user's camera JSON; 1.0 where it has none."""
+    data = read_json(path, "camera file")
+    value = data.get("depth_scale", 1.0) if isinstance(data, dict) else 1.0
+    try:
+        return float(value)
+    except (TypeError, ValueError):
+        raise InputError(f"{path}: depth_scale must be a number of mm per depth unit, got {value!r}") from None
+
+
 # -- reader -------------------------------------------------------------------------------
 class BopDataset:
     """A BOP dataset on disk, read lazily.

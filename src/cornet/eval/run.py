@@ -111,11 +111,12 @@ def evaluated_images(tasks: list[ImageTask]) -> dict[int, list[int]]:
 
 def read_progress(
     path: Path, jitter: DetectionJitter | None = None, mirrored_search: bool = False,
-    scales: tuple[float, ...] = (1.0,),
+    scales: tuple[float, ...] = (1.0,), depth: bool = False,
 ) -> dict[tuple[int, int], dict]:
     """The finished images of ``path`` (an estimates.jsonl); refuses a file written with another
-    ``jitter``, another ``mirrored_search`` (``PoseSettings``) or other detection ``scales``,
-    whose images a resumed run would mix with its own."""
+    ``jitter``, another ``mirrored_search`` (``PoseSettings``), other detection ``scales`` or
+    with depth where this run has none (or the reverse), whose images a resumed run would mix
+    with its own."""
     done = {}
     wanted = jitter.to_json() if jitter else None
     if path.exists():
@@ -142,6 +143,13 @@ def read_progress(
                     f"{path}: written with detection scales {listed}, this run has "
                     f"{','.join(f'{v:g}' for v in scales)}; use another --out, or --scales {listed} to continue it"
                 )
+            written_depth = entry.get("depth", False)  # files before the option had none
+            if written_depth != depth:
+                raise InputError(
+                    f"{path}: written {'with' if written_depth else 'without'} depth, this run "
+                    f"{'uses' if depth else 'has none'}; use another --out, or "
+                    f"{'--depth' if written_depth else 'no --depth'} to continue it"
+                )
             done[(entry["scene_id"], entry["im_id"])] = entry
     return done
 
@@ -161,7 +169,7 @@ _STATE: dict = {}
 def _init_worker(
     root: str, split: str, checkpoint: str | None, obj_ids: tuple[int, ...], device: str, runtime: str,
     refiner: str | None = None, jitter: DetectionJitter | None = None, mirrored_search: bool = False,
-    scales: tuple[float, ...] = (1.0,),
+    scales: tuple[float, ...] = (1.0,), depth: bool = False,
 ) -> None:
     import warnings
 
@@ -179,6 +187,7 @@ def _init_worker(
     _STATE["targets"] = {i: Target.from_model(i, dataset.model(i)) for i in obj_ids}
     _STATE["jitter"] = jitter
     _STATE["settings"] = replace(PoseSettings.for_detector(_STATE["detector"]), mirrored_search=mirrored_search)
+    _STATE["depth"] = depth
 
 
 def _run_task(task: ImageTask) -> dict:
@@ -188,13 +197,14 @@ def _run_task(task: ImageTask) -> dict:
     image = record.rgb()
     targets = [_STATE["targets"][i] for i in task.obj_ids]
     detector, jitter, settings = _STATE["detector"], _STATE["jitter"], _STATE["settings"]
+    depth = _depth_of(record) if _STATE["depth"] else None
     if jitter is None:
-        result = run_image(image, record.camera, targets, detector, settings=settings)
+        result = run_image(image, record.camera, targets, detector, settings=settings, depth=depth)
     else:
         start = time.perf_counter()
         detections = jitter.apply(detector.detect(image), task.scene_id, task.im_id)
         detection_seconds = time.perf_counter() - start
-        result = run_image(image, record.camera, targets, detector, detections, settings)
+        result = run_image(image, record.camera, targets, detector, detections, settings, depth=depth)
         result.detection_seconds = detection_seconds  # run_image times only the detection it runs
     estimates = [
         {
@@ -218,7 +228,19 @@ def _run_task(task: ImageTask) -> dict:
         "jitter": jitter.to_json() if jitter else None,
         "mirrored_search": settings.mirrored_search,
         "scales": list(detector.scales),
+        "depth": depth is not None,
     }
+
+
+def _depth_of(record) -> np.ndarray:
+    """The image's depth in mm, checked against its camera; a clear error where it has none."""
+    from cornet.depth import check_depth
+
+    depth = record.depth()
+    if depth is None:
+        raise InputError(f"{record.scene_dir}: image {record.im_id} has no depth/{record.im_id:06d}.png (--depth)")
+    check_depth(depth, record.camera, str(record.depth_path), record.depth_scale)
+    return depth
 
 
 def run_evaluation(
@@ -235,18 +257,26 @@ def run_evaluation(
     jitter: DetectionJitter | None = None,
     mirrored_search: bool | None = None,
     scales: tuple[float, ...] = (1.0,),
+    depth: bool = False,
 ) -> list[dict]:
     """Process every task not yet in OUT/estimates.jsonl, in ``workers`` processes or on the
     Ray cluster ``ray`` (``cornet.parallel.run_tasks``), the detections moved by ``jitter`` if
     given, the pose search with ``PoseSettings.mirrored_search`` as told (None: its default),
-    the detector on the image pyramid ``scales``; returns all entries of the tasks."""
+    the detector on the image pyramid ``scales``, with each image's depth where ``depth``
+    (``cornet.pose.depth_refine``); returns all entries of the tasks."""
     if mirrored_search is None:
         from cornet.pose import PoseSettings
 
         mirrored_search = PoseSettings().mirrored_search
     out.mkdir(parents=True, exist_ok=True)
     log = out / "estimates.jsonl"
-    done = read_progress(log, jitter, mirrored_search, scales)
+    if depth:
+        missing = [t for t in tasks if dataset.image(t.scene_id, t.im_id).depth_path is None]
+        if missing:
+            first = dataset.scene_dir(missing[0].scene_id)
+            count = f"{len(missing)} of the {len(tasks)} images have"
+            raise InputError(f"--depth: {count} no depth image (e.g. in {first}/depth); leave --depth out")
+    done = read_progress(log, jitter, mirrored_search, scales, depth)
     pending = [t for t in tasks if (t.scene_id, t.im_id) not in done]
     obj_ids = tuple(sorted({o for t in tasks for o in t.obj_ids}))
     if runtime == "onnx" and pending and not str(checkpoint or "").endswith(".onnx"):
@@ -258,7 +288,7 @@ def run_evaluation(
     checkpoint = str(Path(checkpoint).resolve()) if checkpoint else None
     refiner = str(Path(refiner).resolve()) if refiner else None
     init = (str(Path(dataset.root).resolve()), dataset.split, checkpoint, obj_ids, device, runtime, refiner, jitter,
-            mirrored_search, tuple(scales))  # fmt: skip
+            mirrored_search, tuple(scales), depth)  # fmt: skip
     bar = None
     if progress:
         from tqdm import tqdm

@@ -48,8 +48,9 @@ import numpy as np
 from cornet.corners import LABEL_ORDERS, Corners
 from cornet.errors import CornetError
 from cornet.eval.metrics import mask_iou
-from cornet.geometry import Camera, Pose, rotation_angle
+from cornet.geometry import Camera, Pose, poses_near
 from cornet.mesh import CadModel
+from cornet.pose.depth_refine import DepthSettings, window_agreements
 from cornet.pose.depth_restart import restart_in_depth
 from cornet.pose.image_refine import CornerEvidence, ImageRefineSettings, apex_cost, refine_where_better
 from cornet.pose.ransac import (
@@ -61,7 +62,7 @@ from cornet.pose.ransac import (
     point_weights,
     refine_poses,
 )
-from cornet.pose.score import image_gradients, masks_in_image, score_poses
+from cornet.pose.score import image_gradients, masks_in_image, score_poses, score_poses_with_depth
 from cornet.pose.separation import separations
 from cornet.threads import run_beside, thread_map
 
@@ -179,10 +180,14 @@ class PoseHypothesis:
         score: gradient agreement in [0, 1] (see ``cornet.pose.score``).
         separation: how well the silhouette separates the image's colours, in [0, 1]
             (``cornet.pose.separation``).
-        confidence: what results are ranked by: score × sqrt(inliers / most inliers) ×
-            separation ** ``PoseSettings.separation_exponent``.
+        confidence: what results are ranked by: score × support × separation **
+            ``PoseSettings.separation_exponent`` (× depth_agreement ** ``DepthSettings.exponent``
+            with depth).
         inliers: number of detections explained by the pose.
         inlier_detections: their indices; corners: the matched CAD corner of each.
+        depth_agreement: with a depth image, the share of the silhouette's measured depth
+            that agrees with the pose's (``cornet.pose.depth_score``). None without depth.
+        support: sqrt(inliers / the most inliers of a pose of its search).
     """
 
     pose: Pose
@@ -192,6 +197,8 @@ class PoseHypothesis:
     inliers: int
     inlier_detections: np.ndarray
     corners: np.ndarray
+    depth_agreement: float | None = None  # with a depth image: cornet.pose.depth_score
+    support: float = 1.0  # sqrt(inliers / most inliers) of its search, a factor of the confidence
 
 
 @dataclass
@@ -202,11 +209,15 @@ class StageTimes:
     scoring: float = 0.0
     image_refinement: float = 0.0
     depth_restart: float = 0.0
+    depth: float = 0.0  # the depth stage, where a depth image is given (cornet.pose.depth_refine)
     counts: dict = field(default_factory=dict)
 
     @property
     def total(self) -> float:
-        return self.pnp + self.inliers + self.refinement + self.scoring + self.image_refinement + self.depth_restart
+        return (
+            self.pnp + self.inliers + self.refinement + self.scoring + self.image_refinement + self.depth_restart
+            + self.depth
+        )  # fmt: skip
 
     def add(self, other: StageTimes) -> None:
         """Adds ``other``'s seconds and counts to these (a second search of the same image)."""
@@ -300,15 +311,9 @@ def _distinct_best(poses: list[Pose], ranking: np.ndarray, count: int, angle_deg
     for k in np.argsort(-ranking, kind="stable"):
         if len(chosen) >= count:
             break
-        if not any(_near(poses[k], poses[c], angle_deg, distance) for c in chosen):
+        if not any(poses_near(poses[k], poses[c], angle_deg, distance) for c in chosen):
             chosen.append(int(k))
     return np.array(chosen, int)
-
-
-def _near(a: Pose, b: Pose, angle_deg: float, distance: float) -> bool:
-    """Whether poses ``a`` and ``b`` are within ``angle_deg`` of rotation and ``distance`` (mm)
-    of translation of each other."""
-    return bool(np.degrees(rotation_angle(a.R, b.R)) < angle_deg and np.linalg.norm(a.t - b.t) < distance)
 
 
 def _one_per_instance(
@@ -356,7 +361,7 @@ def _instance_members(
             break
         if j == k or mask_iou(masks[j], masks[k]) <= settings.nms_iou:
             continue
-        if not any(_near(poses[j], poses[c], *reach) for c in group):
+        if not any(poses_near(poses[j], poses[c], *reach) for c in group):
             group.append(int(j))
     return group
 
@@ -378,6 +383,8 @@ def estimate_poses(
     times: StageTimes | None = None,
     image_gradient: np.ndarray | None = None,
     detection_scores: np.ndarray | None = None,
+    depth: np.ndarray | None = None,
+    depth_settings: DepthSettings | None = None,
 ) -> list[PoseHypothesis]:
     """Poses of ``model`` in ``image``, best first (one search, or two merged: ``settings.mirrored_search``).
 
@@ -393,20 +400,25 @@ def estimate_poses(
             are searched in one image (computed here otherwise).
         detection_scores: (D,) the detector's scores in [0, 1], weighing each detection by
             ``settings.score_exponent``; None: all alike.
+        depth: (H, W) float32 mm of the same camera (0 where none), or None: every scored pose
+            is then ranked by its agreement with it too (``cornet.pose.depth_refine``).
     """
     times = times if times is not None else StageTimes()
+    depth_settings = depth_settings or DepthSettings()
+    if depth is not None:
+        depth = np.asarray(depth, np.float32)
     twice = settings.mirrored_search and settings.label_orders != "any"
     if twice and image_gradient is None and len(corners) and len(detected_points):
         camera.check_image(image)
         image_gradient = image_gradients(image)  # once for both searches and the merge
     results = _search(model, corners, detected_points, image, camera, settings, times, image_gradient,
-                      detection_scores)  # fmt: skip
+                      detection_scores, depth, depth_settings)  # fmt: skip
     if not twice:
         return results
     mirrored = replace(settings, label_orders="any", mirrored_search=False)
     second_times = StageTimes()
     second = _search(model, corners, detected_points, image, camera, mirrored, second_times, image_gradient,
-                     detection_scores)  # fmt: skip
+                     detection_scores, depth, depth_settings)  # fmt: skip
     times.add(second_times)
     start = time.perf_counter()
     merged = _merge_searches(model, results + second, image, camera, settings, image_gradient)
@@ -444,8 +456,11 @@ def _search(
     times: StageTimes,
     image_gradient: np.ndarray | None,
     detection_scores: np.ndarray | None,
+    depth: np.ndarray | None = None,
+    depth_settings: DepthSettings | None = None,
 ) -> list[PoseHypothesis]:
-    """One search of the steps above, under ``settings.label_orders``."""
+    """One search of the steps above, under ``settings.label_orders``; with ``depth``, every
+    ranking times each pose's depth agreement ** ``depth_settings.exponent``."""
     if len(corners) == 0:
         raise CornetError(
             f"{model.name}: the model has no corners; CorNet estimates poses from 3D corners "
@@ -523,9 +538,9 @@ def _search(
     # Drop poses behind the camera or whose model centre projects outside the image.
     lo, hi = model.bounding_box
     centres = refined.R @ ((lo + hi) / 2) + refined.t
-    depth = np.maximum(centres[:, 2], 1e-6)
-    u = centres[:, 0] / depth * camera.fx + camera.cx
-    v = centres[:, 1] / depth * camera.fy + camera.cy
+    centre_depth = np.maximum(centres[:, 2], 1e-6)
+    u = centres[:, 0] / centre_depth * camera.fx + camera.cx
+    v = centres[:, 1] / centre_depth * camera.fy + camera.cy
     valid = (centres[:, 2] > diameter) & (u >= 0) & (u < camera.width) & (v >= 0) & (v < camera.height)
     valid &= refined_counts >= settings.min_inliers
     candidates = np.flatnonzero(valid)
@@ -549,23 +564,33 @@ def _search(
     poses = Pose.many(refined.R[candidates], refined.t[candidates])
     scoring_model = model.simplified(settings.score_mesh_cell * diameter)
     gradient = image_gradient if pending_gradient is None else pending_gradient.result()
-    scores, masks, windows = score_poses(
-        scoring_model, poses, image, camera, settings.score_crop, settings.orientation_score, gradient
-    )
+    scores, masks, windows, agreement = score_poses_with_depth(
+        scoring_model, poses, image, camera, settings.score_crop, settings.orientation_score, gradient, depth,
+        depth_settings.tolerance, depth_settings.min_seen,
+    )  # fmt: skip
     # Rank by the image score, discounted for poses that explain fewer corners than the best
     # (by the rule kindest to them): between an object's pose and a near-symmetric one, the
     # image barely differs.
     shares = support[:, candidates] / np.maximum(support[:, candidates].max(axis=1, keepdims=True), 1e-12)
     discount = np.sqrt(shares.max(axis=0))
     separation = separations(image, masks, windows, settings.score_crop)
+    agreement = np.ones(len(poses)) if agreement is None else agreement
+
+    def agree(indices, windows_of) -> None:  # the depth agreement of poses[indices] in their windows
+        if depth is not None and len(indices):
+            chosen = [poses[k] for k in indices]
+            agreement[indices] = window_agreements(scoring_model, chosen, windows_of, settings.score_crop, depth,
+                                                   depth_settings)  # fmt: skip
+
+    exponent = depth_settings.exponent if depth is not None else 0.0
 
     def ranked() -> np.ndarray:
-        return scores * discount * separation**settings.separation_exponent
+        return scores * discount * separation**settings.separation_exponent * agreement**exponent
 
     # The separation peaks sharply at the outline: a pose 10% of the diameter off, which the
     # image's refinement brings home, separates hardly better than a wrong one. So the poses
     # refined against the image are chosen without it, and the results ranked with it.
-    ranking = scores * discount
+    ranking = scores * discount * agreement**exponent
     times.scoring += time.perf_counter() - start
 
     start = time.perf_counter()
@@ -592,6 +617,7 @@ def _search(
             full_masks[top[kept]] = masks_in_image(refined_masks[kept], refined_windows.take(kept), camera)
             separation[top[kept]] = separations(image, refined_masks[kept], refined_windows.take(kept),
                                                 settings.score_crop)  # fmt: skip
+            agree(top[kept], refined_windows.take(kept))
     ranking = ranked()
     times.image_refinement += time.perf_counter() - start
 
@@ -611,7 +637,8 @@ def _search(
     if restarted and settings.depth_restarts and settings.separation_exponent:
         # A pose too far in depth, which the restarts bring home, separates the colours poorly
         # and may rank below a wrong one: the best ranked without the separation restart too.
-        plain = _one_per_instance(scores * discount, full_masks, settings, fit)[: settings.depth_restart_top]
+        plain = _one_per_instance(scores * discount * agreement**exponent, full_masks, settings, fit)
+        plain = plain[: settings.depth_restart_top]
         restarted += [k for k in plain if k not in restarted]
     if restarted and settings.depth_restarts and settings.depth_restart_per_instance > 1:
         members = [j for k in restarted for j in _instance_members(k, poses, ranking, full_masks, settings, diameter)]
@@ -633,6 +660,7 @@ def _search(
             )  # fmt: skip
             separation[again] = separations(image, moved_masks, moved_windows, settings.score_crop)
             full_masks[again] = masks_in_image(moved_masks, moved_windows, camera)
+            agree(np.array(again), moved_windows)
         ranking = ranked()
         chosen = _one_per_instance(ranking, full_masks, settings, fit)
     times.depth_restart += time.perf_counter() - start
@@ -650,6 +678,8 @@ def _search(
                 len(members),
                 members,
                 refined_matches.corner[h, members],
+                depth_agreement=float(agreement[k]) if depth is not None else None,
+                support=float(discount[k]),
             )
         )
     return results

@@ -26,6 +26,7 @@ import numpy as np
 
 from cornet.geometry import Camera, Pose
 from cornet.mesh import CadModel
+from cornet.pose.depth_score import MIN_SEEN, depth_agreement, window_depth
 from cornet.render import get_renderer
 from cornet.threads import thread_map
 
@@ -169,24 +170,45 @@ def score_poses(
     Returns:
         scores (N,), crop masks (N, h, w) of the renderings, and the windows.
     """
+    scores, masks, windows, _ = score_poses_with_depth(model, poses, image, camera, crop, orientation, gradients)
+    return scores, masks, windows
+
+
+def score_poses_with_depth(
+    model: CadModel,
+    poses: list[Pose],
+    image: np.ndarray,
+    camera: Camera,
+    crop: tuple[int, int] = (160, 120),
+    orientation: bool = True,
+    gradients: np.ndarray | None = None,
+    depth: np.ndarray | None = None,
+    tolerance: float = 10.0,
+    min_seen: float = MIN_SEEN,
+) -> tuple[np.ndarray, np.ndarray, ScoreWindows, np.ndarray | None]:
+    """:func:`score_poses`, and where ``depth`` (H, W) float32 mm is given, each pose's depth
+    agreement (N,) along its ray in its window (``depth_score.depth_agreement``), from the
+    same renderings; None without depth."""
     if not poses:
-        return (
-            np.zeros(0),
-            np.zeros((0, crop[1], crop[0]), bool),
-            ScoreWindows([], np.zeros(0), np.zeros((0, 2))),
-        )
+        empty = np.zeros((0, crop[1], crop[0]), bool)
+        return np.zeros(0), empty, ScoreWindows([], np.zeros(0), np.zeros((0, 2))), np.zeros(0)
     windows = score_windows(model, poses, camera, crop)
     tiles = get_renderer().render_depth_normal_tiles([model] * len(poses), poses, windows.cameras, precision="f2")
     field = image_gradients(image) if gradients is None else gradients
 
-    def score(k: int) -> tuple[float, np.ndarray]:  # each thread converts its own tiles
+    def score(k: int) -> tuple[float, np.ndarray, float]:  # each thread converts its own tiles
         tile = tiles[k].astype(np.float32)
-        depth = tile[..., 3]
+        rendered = tile[..., 3]
         window = image_window(field, windows.origin[k], windows.scale[k], crop)
-        return gradient_score(window[..., 0], window[..., 1], depth, tile[..., :3], orientation), depth > 0
+        agreement = 0.0
+        if depth is not None:
+            measured = window_depth(depth, windows.origin[k], float(windows.scale[k]), crop)
+            agreement = depth_agreement(rendered, measured, tolerance, min_seen, along_ray=True)[0]
+        gradient = gradient_score(window[..., 0], window[..., 1], rendered, tile[..., :3], orientation)
+        return gradient, rendered > 0, agreement
 
-    scores, masks = zip(*thread_map(score, range(len(poses))), strict=True)
-    return np.array(scores, float), np.stack(masks), windows
+    scores, masks, agreements = zip(*thread_map(score, range(len(poses))), strict=True)
+    return np.array(scores, float), np.stack(masks), windows, np.array(agreements) if depth is not None else None
 
 
 def masks_in_image(masks: np.ndarray, windows: ScoreWindows, camera: Camera, factor: float = 0.25) -> np.ndarray:

@@ -48,6 +48,7 @@ from cornet.errors import CornetError
 from cornet.io import InputError, read_json, write_bytes, write_json
 from cornet.mesh import CadModel, load_mesh
 from cornet.parallel import run_tasks
+from cornet.synth.depth_sensor import structured_light_depth
 from cornet.synth.labels import CornerLabels, label_corners
 from cornet.synth.random_parts import random_parts
 from cornet.synth.scene import (
@@ -143,6 +144,10 @@ class SceneMaker:
         if settings.shadows or settings.sensor:  # its own draws: the scene's stay as they were
             photo_rng = np.random.default_rng([self.job.seed, scene_id, im_id, 1])
             out = dataclasses.replace(out, rgb=photo_finish(spec, out, settings, photo_rng))
+        depth = out.depth  # the labels below see the perfect depth, the file the camera's
+        if settings.depth_sensor == "structured-light":
+            depth_rng = np.random.default_rng([self.job.seed, scene_id, im_id, 2])
+            depth = structured_light_depth(out.depth, out.normals, out.rgb, spec.camera.fx, depth_rng)
         gt_objects = [k for k, o in enumerate(spec.objects) if o.obj_id > 0]
         masks = out.silhouettes[gt_objects]
         masks_visib = np.stack([out.instance == k for k in gt_objects]) if gt_objects else masks
@@ -165,7 +170,7 @@ class SceneMaker:
                     depth_tolerance=max(3.0, 0.02 * placed.model.diameter),
                 )
             )
-        return SynthImage(spec, out.rgb, out.depth, masks, masks_visib, gt_objects, labels)
+        return SynthImage(spec, out.rgb, depth, masks, masks_visib, gt_objects, labels)
 
 
 def _corner_records(

@@ -9,10 +9,10 @@ plane, at increasing occlusion. Written as a BOP dataset with split ``test_prime
 
 from __future__ import annotations
 
-import multiprocessing
 from pathlib import Path
 
 from cornet.assets import TRAINING_OBJECTS
+from cornet.parallel import spawn_pool
 from cornet.synth.dataset import SceneMaker, SynthJob, copy_models, scene_complete, write_scene
 from cornet.synth.scene import SceneSettings
 
@@ -36,6 +36,7 @@ def scene_settings(scene_id: int) -> SceneSettings:
         distance_mm=(600.0, 900.0),
         elevation_deg=(20.0, 75.0),
         label_corners=False,
+        depth_sensor="structured-light",
     )
 
 
@@ -45,6 +46,7 @@ def single_object_settings(obj_id: int, label_corners: bool = False) -> SceneSet
     return SceneSettings(
         objects=(obj_id,), instances=(1, 1), primitives=(0, 0), occlusion="none",
         distance_mm=(600.0, 700.0), elevation_deg=(35.0, 55.0), label_corners=label_corners,
+        depth_sensor="structured-light",
     )  # fmt: skip
 
 
@@ -73,6 +75,6 @@ def make_protocol_dataset(
         for task in tasks:
             _make_scene(task)
         return
-    with multiprocessing.get_context("spawn").Pool(workers) as pool:
+    with spawn_pool(workers) as pool:  # a stopped run stops its render workers too
         for _ in pool.imap_unordered(_make_scene, tasks):
             pass

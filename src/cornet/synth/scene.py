@@ -25,6 +25,7 @@ TLESS_K = np.array([[1075.65, 0.0, 360.0], [0.0, 1073.90, 270.0], [0.0, 0.0, 1.0
 
 # How far apart instances are spread (mm) and how much their bounding spheres may overlap.
 RESTING = ("any", "stable")
+DEPTH_SENSORS = ("perfect", "structured-light")
 OCCLUSION_LEVELS = {"none": (300.0, 1.2), "low": (230.0, 0.9), "medium": (170.0, 0.7), "high": (120.0, 0.5)}
 
 
@@ -65,10 +66,15 @@ class SceneSettings:
     print_on_table: int = 0
     shadows: bool = False
     sensor: bool = False
+    # The depth written: "perfect" (the rasteriser's) or "structured-light", with the faults of
+    # a Primesense-like camera (cornet.synth.depth_sensor); `cornet synth` writes the latter.
+    depth_sensor: str = "perfect"
 
     def __post_init__(self) -> None:
         if self.occlusion not in OCCLUSION_LEVELS:
             raise ValueError(f"occlusion must be one of {', '.join(OCCLUSION_LEVELS)}. Got {self.occlusion!r}")
+        if self.depth_sensor not in DEPTH_SENSORS:
+            raise ValueError(f"depth_sensor must be one of {', '.join(DEPTH_SENSORS)}. Got {self.depth_sensor!r}")
         if self.resting not in RESTING:
             raise ValueError(f"resting must be one of {', '.join(RESTING)}. Got {self.resting!r}")
         if self.random_parts < 0 or not 0.0 <= self.random_part_share <= 1.0:
