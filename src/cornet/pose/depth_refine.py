@@ -39,12 +39,12 @@ class DepthSettings:
     # camera's noise at 1.5 m (about 4 mm), below a pose 5% too far at 0.3 m (15 mm).
     tolerance: float = 10.0
     min_seen: float = MIN_SEEN
-    # Poses aligned by ICP, best first: the true pose is nearly always among the colour
-    # search's first few, and each alignment costs two renderings and a few k-d tree queries.
+    # Results aligned by ICP, best first: with the depth in its ranking, the search's first few
+    # hold the true pose where any does; each alignment costs three renderings.
     refine_top: int = 5
     icp_iterations: int = 20
-    # ICP's cut-off, from (mm) and to (× the tolerance): the colour search's poses are some
-    # millimetres off; at the end only the part's own surface pairs.
+    # ICP's cut-off, from (mm) and to (× the tolerance): the search's poses are some
+    # millimetres off once moved along their ray; at the end only the part's own surface pairs.
     icp_start_distance: float = 25.0
     icp_end_fraction: float = 0.4
     # Model points aligned at most: a thousand pin six parameters; more only cost time.
