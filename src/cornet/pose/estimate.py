@@ -32,6 +32,9 @@
    (``depth_restarts``, ``cornet.pose.depth_restart``), each kept where a restart scores
    better and its corners do not object; the suppression of step 7 then runs again.
 
+With a depth image, every ranking above is multiplied by each pose's agreement with it
+(``cornet.pose.depth_refine``).
+
 With ``mirrored_search``, a cyclic search is followed by a second one under all six
 relabellings (``label_orders`` "any"), and the two searches' results are ranked by confidence
 and suppressed as in step 7: each reaches poses the other misses.
@@ -401,7 +404,9 @@ def estimate_poses(
         detection_scores: (D,) the detector's scores in [0, 1], weighing each detection by
             ``settings.score_exponent``; None: all alike.
         depth: (H, W) float32 mm of the same camera (0 where none), or None: every scored pose
-            is then ranked by its agreement with it too (``cornet.pose.depth_refine``).
+            is then ranked by its agreement with it too (``cornet.pose.depth_refine``); the
+            alignment to it after the search is ``depth_refine.rank_with_depth``
+            (``cornet.pipeline.run_image`` runs both).
     """
     times = times if times is not None else StageTimes()
     depth_settings = depth_settings or DepthSettings()
