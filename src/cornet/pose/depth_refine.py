@@ -24,7 +24,7 @@ import numpy as np
 from cornet.depth import backproject
 from cornet.geometry import Camera, Pose, poses_near
 from cornet.mesh import CadModel
-from cornet.pose.depth_score import MIN_SEEN, depth_agreement, window_depth
+from cornet.pose.depth_score import MIN_SEEN, depth_agreement, window_agreement
 from cornet.pose.icp import icp_point_to_plane
 from cornet.pose.score import score_poses
 from cornet.pose.separation import separations
@@ -40,7 +40,7 @@ class DepthSettings:
     tolerance: float = 10.0
     min_seen: float = MIN_SEEN
     # Results aligned by ICP, best first: with the depth in its ranking, the search's first few
-    # hold the true pose where any does; each alignment costs three renderings.
+    # hold the true pose where any does; each alignment costs four renderings.
     refine_top: int = 5
     icp_iterations: int = 20
     # ICP's cut-off, from (mm) and to (× the tolerance): the search's poses are some
@@ -82,9 +82,16 @@ def _window(model: CadModel, pose: Pose, camera: Camera, depth: np.ndarray, marg
     return _Window(camera.crop(x0, y0, x1 - x0, y1 - y0), depth[y0:y1, x0:x1])
 
 
-def _render(model: CadModel, pose: Pose, window: _Window) -> tuple[np.ndarray, np.ndarray]:
-    depth, normals = get_renderer().render_depth_normals([model], [pose], [window.camera])
-    return depth[0], normals[0]
+def _rendered(
+    model: CadModel, pose: Pose, camera: Camera, depth: np.ndarray, settings: DepthSettings
+) -> tuple[_Window, np.ndarray, np.ndarray] | None:
+    """``pose``'s window (``_window``), its rendered depth (h, w) mm and normals (h, w, 3)
+    there, or None where it has no window."""
+    window = _window(model, pose, camera, depth, settings.margin_px)
+    if window is None:
+        return None
+    rendered, normals = get_renderer().render_depth_normals([model], [pose], [window.camera])
+    return window, rendered[0], normals[0]
 
 
 def window_agreements(
@@ -96,12 +103,11 @@ def window_agreements(
     if not poses:
         return np.zeros(0)
     tiles = get_renderer().render_depth_normal_tiles([model] * len(poses), poses, windows.cameras, precision="f2")
-    out = np.empty(len(poses))
-    for k, tile in enumerate(tiles):
-        measured = window_depth(depth, windows.origin[k], float(windows.scale[k]), crop)
-        rendered = tile[..., 3].astype(np.float32)
-        out[k] = depth_agreement(rendered, measured, settings.tolerance, settings.min_seen, along_ray=True)[0]
-    return out
+    return np.array([
+        window_agreement(tile[..., 3].astype(np.float32), depth, windows.origin[k], float(windows.scale[k]), crop,
+                         settings.tolerance, settings.min_seen)
+        for k, tile in enumerate(tiles)
+    ])  # fmt: skip
 
 
 def align_to_depth(
@@ -121,10 +127,10 @@ def align_to_depth(
     ``measured_points``: ``backproject(depth, camera)`` where the caller aligns several poses."""
     settings = settings or DepthSettings()
     rng = rng or np.random.default_rng(0)
-    window = _window(model, pose, camera, depth, settings.margin_px)
-    if window is None:
+    start = _rendered(model, pose, camera, depth, settings)
+    if start is None:
         return pose, 0.0, 0.0
-    rendered, normals = _render(model, pose, window)
+    window, rendered, _ = start
     before, _ = depth_agreement(rendered, window.measured, settings.tolerance, settings.min_seen)
     if measured_points is None:
         measured_points = backproject(depth, camera)
@@ -133,10 +139,10 @@ def align_to_depth(
         return pose, before, before
     current = _along_ray(pose, float(np.median(window.measured[both] - rendered[both])))
     for _ in range(2):  # the second from the surface visible at the first one's end
-        window = _window(model, current, camera, depth, settings.margin_px)
-        if window is None:
+        view = _rendered(model, current, camera, depth, settings)
+        if view is None:
             return pose, before, before
-        rendered, normals = _render(model, current, window)
+        window, rendered, normals = view
         seen = rendered > 0
         if seen.sum() < 6:
             return pose, before, before
@@ -151,11 +157,7 @@ def align_to_depth(
             model_points, model_normals, current, measured_points, camera, settings.icp_iterations,
             settings.icp_start_distance, settings.icp_end_fraction * settings.tolerance,
         ).pose  # fmt: skip
-    window = _window(model, current, camera, depth, settings.margin_px)
-    if window is None:
-        return pose, before, before
-    rendered, _ = _render(model, current, window)
-    after, _ = depth_agreement(rendered, window.measured, settings.tolerance, settings.min_seen)
+    after = _agreement(model, current, camera, depth, settings)  # 0 where it left the image
     if after > before:
         return current, after, before
     return pose, before, before
@@ -220,9 +222,9 @@ def rank_with_depth(
 
 
 def _agreement(model: CadModel, pose: Pose, camera: Camera, depth: np.ndarray, settings: DepthSettings) -> float:
-    window = _window(model, pose, camera, depth, settings.margin_px)
-    if window is None:
+    """``pose``'s depth agreement in its window at full resolution; 0 where it has none."""
+    view = _rendered(model, pose, camera, depth, settings)
+    if view is None:
         return 0.0
-    rendered, _ = _render(model, pose, window)
+    window, rendered, _ = view
     return depth_agreement(rendered, window.measured, settings.tolerance, settings.min_seen)[0]
-

@@ -59,3 +59,19 @@ def window_depth(depth: np.ndarray, origin: np.ndarray, scale: float, crop: tupl
     pixel: depth is not averaged across an object's outline. 0 outside the image."""
     M = np.array([[scale, 0, -origin[0] * scale], [0, scale, -origin[1] * scale]], np.float32)
     return cv2.warpAffine(depth, M, crop, flags=cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+
+
+def window_agreement(
+    rendered: np.ndarray,
+    depth: np.ndarray,
+    origin: np.ndarray,
+    scale: float,
+    crop: tuple[int, int],
+    tolerance: float,
+    min_seen: float = MIN_SEEN,
+) -> float:
+    """The agreement along its ray of a pose rendered (h, w) mm in a score window (``origin``,
+    ``scale``, ``crop``: ``cornet.pose.score.ScoreWindows``) with the measured ``depth`` (H, W)
+    mm that the window sees (:func:`window_depth`)."""
+    measured = window_depth(depth, origin, scale, crop)
+    return depth_agreement(rendered, measured, tolerance, min_seen, along_ray=True)[0]

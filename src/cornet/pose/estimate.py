@@ -580,13 +580,6 @@ def _search(
     discount = np.sqrt(shares.max(axis=0))
     separation = separations(image, masks, windows, settings.score_crop)
     agreement = np.ones(len(poses)) if agreement is None else agreement
-
-    def agree(indices, windows_of) -> None:  # the depth agreement of poses[indices] in their windows
-        if depth is not None and len(indices):
-            chosen = [poses[k] for k in indices]
-            agreement[indices] = window_agreements(scoring_model, chosen, windows_of, settings.score_crop, depth,
-                                                   depth_settings)  # fmt: skip
-
     exponent = depth_settings.exponent if depth is not None else 0.0
 
     def ranked() -> np.ndarray:
@@ -622,7 +615,10 @@ def _search(
             full_masks[top[kept]] = masks_in_image(refined_masks[kept], refined_windows.take(kept), camera)
             separation[top[kept]] = separations(image, refined_masks[kept], refined_windows.take(kept),
                                                 settings.score_crop)  # fmt: skip
-            agree(top[kept], refined_windows.take(kept))
+            if depth is not None:  # refine_where_better scored them without the depth
+                agreement[top[kept]] = window_agreements(scoring_model, [poses[k] for k in top[kept]],
+                                                         refined_windows.take(kept), settings.score_crop, depth,
+                                                         depth_settings)  # fmt: skip
     ranking = ranked()
     times.image_refinement += time.perf_counter() - start
 
@@ -659,13 +655,14 @@ def _search(
             poses[k] = pose
         if moved.any():
             again = [k for k, m in zip(restarted, moved, strict=True) if m]
-            _, moved_masks, moved_windows = score_poses(
+            _, moved_masks, moved_windows, moved_agreement = score_poses_with_depth(
                 scoring_model, [poses[k] for k in again], image, camera, settings.score_crop,
-                settings.orientation_score, gradient,
+                settings.orientation_score, gradient, depth, depth_settings.tolerance, depth_settings.min_seen,
             )  # fmt: skip
             separation[again] = separations(image, moved_masks, moved_windows, settings.score_crop)
             full_masks[again] = masks_in_image(moved_masks, moved_windows, camera)
-            agree(np.array(again), moved_windows)
+            if moved_agreement is not None:
+                agreement[again] = moved_agreement
         ranking = ranked()
         chosen = _one_per_instance(ranking, full_masks, settings, fit)
     times.depth_restart += time.perf_counter() - start

@@ -26,7 +26,7 @@ import numpy as np
 
 from cornet.geometry import Camera, Pose
 from cornet.mesh import CadModel
-from cornet.pose.depth_score import MIN_SEEN, depth_agreement, window_depth
+from cornet.pose.depth_score import MIN_SEEN, window_agreement
 from cornet.render import get_renderer
 from cornet.threads import thread_map
 
@@ -191,7 +191,8 @@ def score_poses_with_depth(
     same renderings; None without depth."""
     if not poses:
         empty = np.zeros((0, crop[1], crop[0]), bool)
-        return np.zeros(0), empty, ScoreWindows([], np.zeros(0), np.zeros((0, 2))), np.zeros(0)
+        agreements = np.zeros(0) if depth is not None else None
+        return np.zeros(0), empty, ScoreWindows([], np.zeros(0), np.zeros((0, 2))), agreements
     windows = score_windows(model, poses, camera, crop)
     tiles = get_renderer().render_depth_normal_tiles([model] * len(poses), poses, windows.cameras, precision="f2")
     field = image_gradients(image) if gradients is None else gradients
@@ -202,8 +203,8 @@ def score_poses_with_depth(
         window = image_window(field, windows.origin[k], windows.scale[k], crop)
         agreement = 0.0
         if depth is not None:
-            measured = window_depth(depth, windows.origin[k], float(windows.scale[k]), crop)
-            agreement = depth_agreement(rendered, measured, tolerance, min_seen, along_ray=True)[0]
+            agreement = window_agreement(rendered, depth, windows.origin[k], float(windows.scale[k]), crop,
+                                         tolerance, min_seen)  # fmt: skip
         gradient = gradient_score(window[..., 0], window[..., 1], rendered, tile[..., :3], orientation)
         return gradient, rendered > 0, agreement
 
