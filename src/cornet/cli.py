@@ -876,6 +876,7 @@ def _run_estimate(args) -> int:
 
     image = read_image(args.image)
     camera = read_camera_file(args.camera, image.shape[1], image.shape[0])
+    depth = _estimate_depth(args, camera)  # a bad depth image refused before the detector loads
     model = _load_model(args.model, args.scale)
     target = Target.from_model(1, model)
     if len(target.corners) == 0:
@@ -888,7 +889,6 @@ def _run_estimate(args) -> int:
         detector = Detector(args.checkpoint, args.device, runtime=args.runtime, refiner=args.refiner,
                             scales=parse_scales(args.scales))  # fmt: skip
     settings = estimate_settings(args, data, detector)
-    depth = _estimate_depth(args, camera)
     result = run_image(image, camera, [target], detector, detections, settings, depth=depth)
     poses = result.poses[1]
     write_json(
