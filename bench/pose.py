@@ -1,11 +1,12 @@
 """Pose estimation cost on this CPU: 30 CAD corners × 40 detections, split by stage.
 
-    python bench/pose.py [--fast] [--no-mirrored-search]
+    python bench/pose.py [--fast] [--no-mirrored-search] [--no-stop-when-clear]
 
 The model is T-LESS object 26 (24 corners) with corners duplicated to reach 30 (a harder
 search: more look-alike corners); detections are 20 true projections (0.5 px noise, random
 orderings) and 20 outliers. Also reports a real model with its own corners (obj 7, 125).
-``--fast`` times ``PoseSettings.fast()``; ``--no-mirrored-search`` the cyclic search alone.
+``--fast`` times ``PoseSettings.fast()``; ``--no-mirrored-search`` the cyclic search alone;
+``--no-stop-when-clear`` every search, even where the cheap first one's pose is clear.
 """
 
 from __future__ import annotations
@@ -43,14 +44,20 @@ def _case(model, corners: Corners, rng, true_count: int, outliers: int):
 def run(label: str, model, corners: Corners, settings: PoseSettings, repeats: int = 5) -> None:
     rng = np.random.default_rng(0)
     total = StageTimes()
+    seconds, searches = [], []
     for _ in range(repeats):
         image, detections = _case(model, corners, rng, 20, 20)
-        estimate_poses(model, corners, detections, image, CAMERA, settings, total)
+        times = StageTimes()
+        estimate_poses(model, corners, detections, image, CAMERA, settings, times)
+        total.add(times)
+        seconds.append(times.total)
+        searches.append(times.searches)
     parts = {k: getattr(total, k) / repeats for k in STAGES}
     print(
         f"{label}: {sum(parts.values()):.3f} s per object per image = "
         + " + ".join(f"{k} {v:.3f}" for k, v in parts.items())
     )
+    print(f"    median {np.median(seconds):.2f} s, p90 {np.percentile(seconds, 90):.2f} s; searches run {searches}")
 
 
 def main() -> None:
@@ -60,10 +67,16 @@ def main() -> None:
         "--mirrored-search", action=argparse.BooleanOptionalAction,
         help="PoseSettings.mirrored_search (default: the search's, or off with --fast)",
     )  # fmt: skip
+    parser.add_argument(
+        "--stop-when-clear", action=argparse.BooleanOptionalAction,
+        help="PoseSettings.stop_when_clear (default: the search's, or off with --fast)",
+    )  # fmt: skip
     args = parser.parse_args()
     settings = PoseSettings().fast() if args.fast else PoseSettings()
     if args.mirrored_search is not None:
         settings = replace(settings, mirrored_search=args.mirrored_search)
+    if args.stop_when_clear is not None:
+        settings = replace(settings, stop_when_clear=args.stop_when_clear)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         obj26, obj7 = load_mesh(tless_model_path(26)), load_mesh(tless_model_path(7))
@@ -71,7 +84,8 @@ def main() -> None:
     extra = np.arange(30) % len(corners26)
     thirty = corners26.subset(extra)
     get_renderer().render([], CAMERA)  # the GL context's start-up is not part of the cost
-    print(f"mirrored search: {'on' if settings.mirrored_search else 'off'}{', fast' if args.fast else ''}")
+    clear = ", stops when clear" if settings.stop_when_clear else ""
+    print(f"mirrored search: {'on' if settings.mirrored_search else 'off'}{', fast' if args.fast else ''}{clear}")
     run(f"30 CAD corners x 40 detections (obj 26, {len(corners26)} corners + repeats)", obj26, thirty, settings)
     run("125 CAD corners x 40 detections (obj 7)", obj7, extract_corners(obj7), settings)
 

@@ -3,7 +3,8 @@
     python bench/single_object.py [--scenes 12] [--first-scene 0] [--checkpoint PT] [--refiner PT]
                                   [--score-threshold 0.3] [--label-orders cyclic|any]
                                   [--seed-min-convex-edges K] [--score-exponent G]
-                                  [--separation-exponent E] [--no-mirrored-search] [--depth]
+                                  [--separation-exponent E] [--no-mirrored-search] [--no-stop-when-clear]
+                                  [--depth]
 
 For each of the T-LESS objects 7, 8, 20, 26, 29 (never seen in training), renders
 ``--scenes`` scenes with that object alone on a textured plane (no clutter, no occlusion,
@@ -74,6 +75,10 @@ def main() -> None:
         "--mirrored-search", action=argparse.BooleanOptionalAction,
         help="PoseSettings.mirrored_search (default: the search's)",
     )  # fmt: skip
+    parser.add_argument(
+        "--stop-when-clear", action=argparse.BooleanOptionalAction,
+        help="PoseSettings.stop_when_clear (default: the search's)",
+    )  # fmt: skip
     parser.add_argument("--depth", action="store_true", help="give the search the scenes' depth images (RGB-D)")
     args = parser.parse_args()
     warnings.simplefilter("ignore", MeshWarning)
@@ -87,13 +92,17 @@ def main() -> None:
         settings = replace(settings, separation_exponent=args.separation_exponent)
     if args.mirrored_search is not None:
         settings = replace(settings, mirrored_search=args.mirrored_search)
+    if args.stop_when_clear is not None:
+        settings = replace(settings, stop_when_clear=args.stop_when_clear)
     mirrored = ", and the mirrored ones in a second search" if settings.mirrored_search else ""
-    print(f"pose search tries the {settings.label_orders} orders{mirrored}")
+    clear = "; stops after its first search where that one's pose is clear" if settings.stop_when_clear else ""
+    print(f"pose search tries the {settings.label_orders} orders{mirrored}{clear}")
     print(f"{'object':>6} {'found':>6} {'ceiling':>7} {'corner recall':>13} {'point error px':>14}")
     totals = np.zeros(4)
     all_errors: list[float] = []
     search_seconds: list[float] = []
     depth_seconds: list[float] = []
+    first_only: list[bool] = []
     for obj_id in OBJECTS:
         found = ceiling = labelled = recalled = 0
         errors: list[float] = []
@@ -107,6 +116,7 @@ def main() -> None:
             depth = scene.depth if args.depth else None
             result = run_image(scene.rgb, scene.spec.camera, [target], detector, settings=settings, depth=depth)
             search_seconds.append(result.pose_seconds[obj_id])
+            first_only.append(result.stages[obj_id].searches == 1)
             depth_seconds.append(result.stages[obj_id].depth)
             if symmetries is None:  # the same model in every scene of this object
                 points, symmetries = model.sample_points(1000, seed=0), find_symmetries(model).discrete
@@ -131,6 +141,7 @@ def main() -> None:
         f"{'all':>6} {totals[0] / n:>6.0%} {totals[1] / n:>7.0%} {totals[3] / max(totals[2], 1):>13.0%} {median:>14.1f}"
     )
     print(f"search: {np.median(search_seconds):.2f} s median, {np.percentile(search_seconds, 90):.2f} s p90", end="")
+    print(f", {np.mean(first_only):.0%} stopped after the first search", end="")
     print(f"; of it the depth stage {np.median(depth_seconds):.2f} s median" if args.depth else "")
 
 

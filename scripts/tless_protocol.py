@@ -1,7 +1,7 @@
 """CorNet's T-LESS protocol (Table 1) on rendered test scenes, end to end.
 
     python scripts/tless_protocol.py --out results/protocol [--images 20] [--checkpoint PT] [--refiner PT] [--repeats 3]
-                                     [--no-mirrored-search] [--depth]
+                                     [--no-mirrored-search] [--no-stop-when-clear] [--depth]
 
 1. renders one test scene per T-LESS test scene of the paper (02 ... 15), with its target
    objects (7, 8, 20, 26, 29: never seen in training) among training objects and clutter,
@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import json
 from pathlib import Path
 
 import numpy as np
@@ -44,6 +45,10 @@ def main() -> int:
     parser.add_argument(
         "--mirrored-search", action=argparse.BooleanOptionalAction,
         help="the pose search with its mirrored search beside it (cornet eval --mirrored-search; default: on)",
+    )  # fmt: skip
+    parser.add_argument(
+        "--stop-when-clear", action=argparse.BooleanOptionalAction,
+        help="the pose search stops after its cheap first search where its pose is clear (default: on)",
     )  # fmt: skip
     parser.add_argument("--depth", action="store_true", help="RGB-D: cornet eval --depth on the scenes' depth")
     parser.add_argument(
@@ -67,6 +72,8 @@ def main() -> int:
         command += ["--refiner", args.refiner]
     if args.mirrored_search is not None:
         command += ["--mirrored-search" if args.mirrored_search else "--no-mirrored-search"]
+    if args.stop_when_clear is not None:
+        command += ["--stop-when-clear" if args.stop_when_clear else "--no-stop-when-clear"]
     if args.depth:
         command += ["--depth"]
     runs = [out] + [out / f"jitter_{k}" for k in range(1, args.repeats)]
@@ -75,6 +82,7 @@ def main() -> int:
         status = cornet([*command, "--out", str(run), *jitter])
         if status:
             return status
+        print(search_seconds(run / "estimates.jsonl"))
     if len(runs) > 1:
         spread = spread_table(runs)
         (out / "spread.md").write_text(spread)
@@ -84,6 +92,20 @@ def main() -> int:
 
 JITTER_PX = 0.01
 FIGURES = ("per image: 10%", "20%", "30% of the detected", "detection", "per instance: 10% of all", "AR")
+
+
+def search_seconds(estimates: Path) -> str:
+    """The pose search's seconds per object and image of a run (median, p90; detection left
+    out), and the share of searches that stopped after the first, from its estimates.jsonl."""
+    seconds, first_only = [], []
+    for line in estimates.read_text().splitlines():
+        entry = json.loads(line)
+        for obj_id, value in entry["pose_seconds"].items():
+            seconds.append(value)
+            first_only.append(entry.get("searches", {}).get(obj_id) == 1)
+    median, p90 = np.median(seconds), np.percentile(seconds, 90)
+    return (f"{estimates.parent}: search {median:.2f} s median, {p90:.2f} s p90 per object and image "
+            f"({len(seconds)} searches, {np.mean(first_only):.0%} stopped after the first)")  # fmt: skip
 
 
 def averages(table_csv: Path) -> list[float]:

@@ -101,11 +101,13 @@ def test_estimate_command_with_given_detections_writes_poses_and_overlay(tmp_pat
             "--camera", str(tmp_path / "camera.json"), "--detections", str(tmp_path / "detections.json"),
             "--out", str(tmp_path / "poses.json"), "--overlay", str(tmp_path / "overlay.png")]  # fmt: skip
     assert main(args) == 0
-    best = json.loads((tmp_path / "poses.json").read_text())["poses"][0]
+    written = json.loads((tmp_path / "poses.json").read_text())
+    best = written["poses"][0]
     assert np.allclose(best["t"], pose.t, atol=3.0)
     assert np.abs(np.array(best["R"]).reshape(3, 3) - pose.R).max() < 0.02
     assert (tmp_path / "overlay.png").stat().st_size > 10000
     assert "depth_agreement" not in best
+    assert written["search"] == {"searches": 1, "stopped": "clear"}  # exact corners: the cheap search is clear
 
 
 def test_estimate_with_a_depth_image_aligns_the_pose_to_it_and_refuses_bad_depth(tmp_path, tless_models, capsys):
@@ -192,7 +194,7 @@ def test_eval_help_shows_percent_signs_once(capsys):
 def _estimate_args(**options) -> argparse.Namespace:
     defaults = {"detections": "detections.json", "corner_noise": None, "max_poses": 5, "refine_top": None,
                 "score_exponent": None, "fast": False, "image_overrules_corners_by": None,
-                "mirrored_search": None}  # fmt: skip
+                "mirrored_search": None, "stop_when_clear": None, "time_budget": None}  # fmt: skip
     return argparse.Namespace(**{**defaults, **options})
 
 
@@ -250,6 +252,18 @@ def test_estimate_searches_the_mirrored_orders_too_by_default_and_not_with_fast_
                           (["--fast", "--mirrored-search"], True)):  # fmt: skip
         settings = estimate_settings(build_parser().parse_args([*command, *flags]), {}, None)
         assert settings.mirrored_search is wanted, flags
+
+
+def test_estimate_stops_when_clear_by_default_unless_told_and_refuses_a_time_budget_of_no_time():
+    from cornet.cli import estimate_settings
+
+    command = ["estimate", "--model", "m.ply", "--image", "i.png", "--camera", "c.json"]
+    for flags, wanted in (([], True), (["--no-stop-when-clear"], False), (["--fast"], False)):
+        settings = estimate_settings(build_parser().parse_args([*command, *flags]), {}, None)
+        assert settings.stop_when_clear is wanted and settings.time_budget is None, flags
+    assert estimate_settings(_estimate_args(time_budget=0.5), {}, None).time_budget == 0.5
+    with pytest.raises(CornetError, match=r"--time-budget: .*more than 0, got 0"):
+        estimate_settings(_estimate_args(time_budget=0.0), {}, None)
 
 
 def test_estimate_lets_the_image_overrule_the_corners_by_the_margin_told_or_never_and_refuses_a_bad_margin():

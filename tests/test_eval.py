@@ -307,6 +307,22 @@ def test_a_run_resumed_with_the_mirrored_search_told_otherwise_is_refused(tmp_pa
         read_progress(plain, mirrored_search=True)
 
 
+def test_a_run_resumed_with_stop_when_clear_told_otherwise_is_refused(tmp_path):
+    import json
+
+    from cornet.eval.run import read_progress
+
+    log = tmp_path / "estimates.jsonl"
+    log.write_text(json.dumps({"scene_id": 2, "im_id": 5, "estimates": [], "stop_when_clear": True}) + "\n")
+    assert list(read_progress(log, stop_when_clear=True)) == [(2, 5)]
+    with pytest.raises(InputError, match=r"stop_when_clear True, this run has False.*--stop-when-clear to"):
+        read_progress(log)
+    plain = tmp_path / "plain.jsonl"
+    plain.write_text(json.dumps({"scene_id": 3, "im_id": 0, "estimates": []}) + "\n")  # every search ran then
+    with pytest.raises(InputError, match=r"stop_when_clear False, this run has True.*--no-stop-when-clear to continue"):
+        read_progress(plain, stop_when_clear=True)
+
+
 def test_an_evaluation_with_depth_says_so_refuses_to_mix_with_one_without_and_needs_the_depth_images(
     test_set, tmp_path
 ):
@@ -345,6 +361,7 @@ def test_an_evaluation_in_two_processes_records_each_image_once_and_resumes_with
     assert [e["im_id"] for e in entries] == [0, 1, 2, 3]  # in the tasks' order, whichever worker finished first
     for entry in entries:
         assert entry["mirrored_search"] is False and entry["detections"] > 0 and entry["pose_seconds"].keys() == {"26"}
+        assert entry["stop_when_clear"] is True and 1 <= entry["searches"]["26"] <= 2  # the default; no mirrored
         assert entry["estimates"] and {e["obj_id"] for e in entry["estimates"]} == {26}
     estimates = estimates_of(entries)
     assert all(np.allclose(e.pose.R @ e.pose.R.T, np.eye(3), atol=1e-6) for e in estimates)

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 from conftest import cylinder
@@ -165,9 +167,9 @@ def test_detections_in_mirrored_orders_are_explained_by_the_six_order_search_alo
     detected = rng.permutation(np.concatenate([true, _outliers(rng, len(true))]))
     found, times = {}, {}
     for name, settings in {
-        "cyclic": PoseSettings(spacing=SPACING, mirrored_search=False),
-        "any": PoseSettings(spacing=SPACING, label_orders="any"),
-        "both": PoseSettings(spacing=SPACING),  # the default
+        "cyclic": PoseSettings(spacing=SPACING, mirrored_search=False, stop_when_clear=False),
+        "any": PoseSettings(spacing=SPACING, label_orders="any", stop_when_clear=False),
+        "both": PoseSettings(spacing=SPACING, stop_when_clear=False),  # all its searches
     }.items():
         times[name] = StageTimes()
         results = estimate_poses(model, corners, detected, image, CAMERA, settings, times[name])
@@ -184,6 +186,75 @@ def test_detections_in_mirrored_orders_are_explained_by_the_six_order_search_alo
     hypotheses = {name: stage_times.counts["hypotheses"] for name, stage_times in times.items()}
     assert hypotheses["both"] == hypotheses["cyclic"] + hypotheses["any"]
     assert times["both"].total > times["cyclic"].total
+
+
+def test_the_searches_run_cheapest_first_and_each_one_only_where_asked():
+    chain = PoseSettings().searches()
+    assert [(s.max_refined, s.max_scored, s.image_refine_top, s.label_orders) for s in chain] == [
+        (256, 32, 12, "cyclic"), (512, 256, 36, "cyclic"), (512, 256, 36, "any"),
+    ]  # fmt: skip
+    assert not any(s.stop_when_clear or s.mirrored_search for s in chain)  # each one search alone
+    assert len(PoseSettings(stop_when_clear=False).searches()) == 2
+    assert len(PoseSettings(label_orders="any").searches()) == 2
+    assert len(PoseSettings().fast().searches()) == 1
+    with pytest.raises(CornetError, match=r"time_budget.*-1"):
+        PoseSettings(time_budget=-1.0)
+
+
+def test_the_search_stops_after_its_cheap_first_search_where_that_ones_pose_is_clear(tless_models):
+    model, corners, pose, image, detected = _eight_precise_corners_among_eight_outliers(tless_models)
+    runs = {}
+    for name, settings in {
+        "clear": PoseSettings(),
+        "never clear": PoseSettings(clear_confidence=1.01),  # a confidence is at most 1
+        "every search": PoseSettings(stop_when_clear=False),
+    }.items():
+        times = StageTimes()
+        results = estimate_poses(model, corners, detected, image, CAMERA, settings, times)
+        assert _add(model, results[0].pose, pose) < 0.02 * model.diameter, name
+        runs[name] = (results[0], times)
+    best, times = runs["clear"]
+    assert best.confidence >= PoseSettings().clear_confidence
+    assert (times.searches, times.stop) == (1, "clear")
+    assert (runs["never clear"][1].searches, runs["never clear"][1].stop) == (3, None)
+    assert (runs["every search"][1].searches, runs["every search"][1].stop) == (2, None)
+    assert times.total < runs["every search"][1].total
+
+
+def test_a_spent_time_budget_returns_the_best_pose_so_far_and_says_so(tless_models):
+    model, corners, pose, image, detected = _eight_precise_corners_among_eight_outliers(tless_models)
+    times = StageTimes()
+    # Spent before the first search has scored its poses: they are returned unrefined.
+    results = estimate_poses(model, corners, detected, image, CAMERA, PoseSettings(time_budget=1e-6), times)
+    assert (times.searches, times.stop) == (1, "time budget")
+    assert times.image_refinement < 0.05 and times.depth_restart < 0.05
+    assert results and _add(model, results[0].pose, pose) < 0.05 * model.diameter
+
+
+def test_a_later_search_takes_the_refinements_an_earlier_one_made_from_the_same_starts(tless_models):
+    from cornet.pose.image_refine import refined_ends
+    from cornet.pose.refinement_memo import RefinementMemo
+    from cornet.pose.score import image_gradients
+
+    model, corners, pose, image, detected = _eight_precise_corners_among_eight_outliers(tless_models)
+    settings, gradient = ImageRefineSettings(), image_gradients(image)
+    starts = [Pose(axis_angle_to_matrix(np.array([0.0, 1.0, 0.0]), np.radians(a)) @ pose.R, pose.t + [3.0, 0, 0])
+              for a in (4.0, 8.0)]  # fmt: skip
+    memo = RefinementMemo(settings.merge_within)
+    first = refined_ends(model, starts, gradient, CAMERA, settings, image, (160, 120), True, memo=memo)
+    beside = Pose(starts[0].R, starts[0].t + [0.5, 0.0, 0.0])  # within the refinement's merge_within
+    far = Pose(starts[0].R, starts[0].t + [20.0, 0.0, 0.0])
+    again = refined_ends(model, [beside, far], gradient, CAMERA, settings, image, (160, 120), True, memo=memo)
+    assert memo.hits == 1 and again[0] is first[0] and again[1] is not first[0]
+    other = refined_ends(model, [beside], gradient, CAMERA, replace(settings, passes=1), image, (160, 120), True,
+                         memo=memo)  # fmt: skip
+    assert memo.hits == 1 and len(other[0].ends) == 1  # other settings: refined anew
+    for reuse in (False, True):  # the whole search's answer holds with and without the memo
+        times = StageTimes()
+        settings = PoseSettings(stop_when_clear=False, reuse_refinements=reuse)
+        results = estimate_poses(model, corners, detected, image, CAMERA, settings, times)
+        assert _add(model, results[0].pose, pose) < 0.02 * model.diameter
+        assert (times.counts.get("refinements reused", 0) > 0) is reuse
 
 
 def test_merged_searches_keep_each_instance_once_the_most_confident_pose_of_it():
@@ -227,7 +298,8 @@ def test_poses_seeded_by_outer_corners_alone_still_count_the_inner_ones_as_inlie
     detected = noisy_detections(corners, facing, pose, CAMERA, SPACING, rng, 0.5, 0.5)
     image = _scene(model, pose, rng).rgb
     times = StageTimes()
-    settings = PoseSettings(spacing=SPACING, seed_min_convex_edges=2, mirrored_search=False)  # one search's count
+    # One search's count.
+    settings = PoseSettings(spacing=SPACING, seed_min_convex_edges=2, mirrored_search=False, stop_when_clear=False)
     results = estimate_poses(model, corners, detected, image, CAMERA, settings, times)
     assert times.counts["hypotheses"] <= seeding.sum() * len(detected) * 3
     assert _add(model, results[0].pose, pose) < 0.02 * model.diameter
@@ -532,7 +604,7 @@ def test_the_search_restarts_in_depth_the_leading_instances_best_distinct_poses_
 
     monkeypatch.setattr(estimate, "restart_in_depth", recorded)
     for count in (1, 3):  # one search each, one call of the restarts
-        settings = PoseSettings(depth_restart_per_instance=count, mirrored_search=False)
+        settings = PoseSettings(depth_restart_per_instance=count, mirrored_search=False, stop_when_clear=False)
         estimate_poses(model, corners, detected, image, CAMERA, settings)
     leaders, with_members = given
     assert len(leaders) in (1, 2)  # the best ranked with the colour separation, and without it
@@ -651,7 +723,7 @@ def test_a_wrong_pose_explaining_more_corners_loses_to_the_true_one_once_the_col
     errors = {}
     for exponent in (0.0, 1.0):
         settings = PoseSettings(spacing=SPACING, separation_exponent=exponent, image_refine=corners_decide,
-                                mirrored_search=False)  # fmt: skip
+                                mirrored_search=False, stop_when_clear=False)  # fmt: skip
         best = estimate_poses(model, corners, detected, image, CAMERA, settings)[0]
         errors[exponent] = _add(model, best.pose, pose) / model.diameter
         assert 0 <= best.separation <= 1
@@ -666,6 +738,8 @@ def test_a_wrong_pose_fitting_more_corners_is_refined_onto_the_truth_where_the_i
     model = tless_models[26]
     corners = extract_corners(model)
     pose, image, detected = _precise_corners_of_a_wrong_pose(model, corners)
-    settings = PoseSettings(spacing=SPACING, separation_exponent=0.0)
+    # Every search: without the colours, confidences are not on the scale clear_confidence
+    # was chosen on, and the cheap search's wrong pose would pass for clear.
+    settings = PoseSettings(spacing=SPACING, separation_exponent=0.0, stop_when_clear=False)
     best = estimate_poses(model, corners, detected, image, CAMERA, settings)[0]
     assert _add(model, best.pose, pose) / model.diameter < 0.05

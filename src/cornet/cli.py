@@ -757,6 +757,20 @@ def _add_estimate(sub) -> None:
         "detector trained on all six orders)",
     )
     p.add_argument(
+        "--stop-when-clear",
+        action=argparse.BooleanOptionalAction,
+        help="run the search of --fast's budgets first and stop where its best pose is clear (confidence at least "
+        "PoseSettings.clear_confidence, right 95%% of the time or more on validation scenes: bench/early_stop.py); "
+        "--no-stop-when-clear runs every search (default: on, PoseSettings.stop_when_clear)",
+    )
+    p.add_argument(
+        "--time-budget",
+        type=float,
+        metavar="SECONDS",
+        help="seconds for the pose search: when they run out, the search returns its best poses so far and "
+        "says so (default: none)",
+    )
+    p.add_argument(
         "--image-overrules-corners-by",
         metavar="MARGIN",
         help="a refinement against the image whose gradient score beats its start's by more than this is kept "
@@ -800,7 +814,7 @@ def estimate_settings(args, detections_file: dict | None, detector) -> PoseSetti
     """The pose search's settings for ``cornet estimate``: the detector's (or the detections
     file's) spacing and label orders, its corners' noise (``--corner-noise`` first, then the
     file's ``corner_noise_px``), ``--max-poses``, ``--fast`` then ``--refine-top``, ``--score-exponent``,
-    ``--mirrored-search``, ``--image-overrules-corners-by``."""
+    ``--mirrored-search``, ``--stop-when-clear``, ``--time-budget``, ``--image-overrules-corners-by``."""
     from dataclasses import replace
 
     from cornet.corners import LABEL_ORDERS
@@ -834,6 +848,13 @@ def estimate_settings(args, detections_file: dict | None, detector) -> PoseSetti
             raise CornetError(f"--score-exponent: {error}") from None
     if args.mirrored_search is not None:
         settings = replace(settings, mirrored_search=args.mirrored_search)
+    if args.stop_when_clear is not None:
+        settings = replace(settings, stop_when_clear=args.stop_when_clear)
+    if args.time_budget is not None:
+        try:
+            settings = replace(settings, time_budget=args.time_budget)
+        except CornetError as error:  # PoseSettings checks it; the message names the option
+            raise CornetError(f"--time-budget: {error}") from None
     if args.image_overrules_corners_by is not None:
         margin = _overrule_margin(args.image_overrules_corners_by)
         try:
@@ -890,7 +911,7 @@ def _run_estimate(args) -> int:
                             scales=parse_scales(args.scales))  # fmt: skip
     settings = estimate_settings(args, data, detector)
     result = run_image(image, camera, [target], detector, detections, settings, depth=depth)
-    poses = result.poses[1]
+    poses, stages = result.poses[1], result.stages[1]
     write_json(
         args.out,
         {
@@ -900,6 +921,7 @@ def _run_estimate(args) -> int:
                 "detection": round(result.detection_seconds, 3),
                 "pose": round(result.pose_seconds[1], 3),
             },
+            "search": {"searches": stages.searches, "stopped": stages.stop},
             "poses": [
                 {
                     "R": p.pose.R.ravel().round(8).tolist(),
@@ -920,7 +942,11 @@ def _run_estimate(args) -> int:
         if poses
         else f"{args.image}: {len(result.detections)} corners detected, no pose found"
     )
-    print(f"detection {result.detection_seconds:.2f} s, pose {result.pose_seconds[1]:.2f} s -> {args.out}")
+    searched = f" ({stages.searches} search{'es' if stages.searches > 1 else ''}"
+    searched += ": its best pose was clear)" if stages.stop == "clear" else ")"
+    print(f"detection {result.detection_seconds:.2f} s, pose {result.pose_seconds[1]:.2f} s{searched} -> {args.out}")
+    if stages.stop == "time budget":
+        print(f"the time budget of {settings.time_budget:g} s ran out: these are the best poses found before it did")
     if args.overlay:
         from cornet.draw import draw_estimates
         from cornet.io import write_image
@@ -998,6 +1024,12 @@ def _add_eval(sub) -> None:
         "--help; default: on, PoseSettings.mirrored_search): a run of its own, another --out",
     )
     p.add_argument(
+        "--stop-when-clear",
+        action=argparse.BooleanOptionalAction,
+        help="the pose search stops after its cheap first search where that one's best pose is clear (see cornet "
+        "estimate --help; default: on, PoseSettings.stop_when_clear): a run of its own, another --out",
+    )
+    p.add_argument(
         "--depth",
         action="store_true",
         help="align each pose to the split's depth images by ICP and rank by the agreement with them (RGB-D; off by "
@@ -1056,7 +1088,7 @@ def _run_eval(args) -> int:
         entries = run_evaluation(
             dataset, tasks, out, args.checkpoint, args.workers, args.device, runtime=args.runtime, ray=args.ray,
             refiner=args.refiner, jitter=jitter, mirrored_search=args.mirrored_search,
-            scales=parse_scales(args.scales), depth=args.depth,
+            scales=parse_scales(args.scales), depth=args.depth, stop_when_clear=args.stop_when_clear,
         )
         estimates = estimates_of(entries)
         csv_path = write_results(out / f"cornet_{dataset.root.name}-{args.split}.csv", estimates)

@@ -69,7 +69,8 @@ def run_image(
 ) -> ImageResult:
     """Detect corners (unless ``detections`` are given) and estimate each target's poses from
     the ``max_detections`` best-scored detections; with ``depth`` (H, W) mm of the same camera
-    (0 where none; ``cornet.depth.read_depth``), align them to it and rank them by it."""
+    (0 where none; ``cornet.depth.read_depth``), align them to it and rank them by it.
+    ``settings.time_budget`` holds for each target's search and alignment together."""
     camera.check_image(image)
     if depth is not None:
         check_depth(depth, camera)
@@ -92,7 +93,10 @@ def run_image(
             target.model, target.corners, chosen.points, image, camera, settings, stages, gradient, chosen.scores,
             depth, depth_settings,
         )  # fmt: skip
-        if depth is not None:
+        budget = settings.time_budget
+        if depth is not None and budget is not None and time.perf_counter() - start >= budget:
+            stages.stop = "time budget"  # the alignment to the depth is left out too
+        elif depth is not None:
             begin = time.perf_counter()
             result.poses[target.obj_id] = rank_with_depth(
                 result.poses[target.obj_id], target.model, image, camera, depth, settings, depth_settings, gradient

@@ -111,10 +111,10 @@ def evaluated_images(tasks: list[ImageTask]) -> dict[int, list[int]]:
 
 def read_progress(
     path: Path, jitter: DetectionJitter | None = None, mirrored_search: bool = False,
-    scales: tuple[float, ...] = (1.0,), depth: bool = False,
+    scales: tuple[float, ...] = (1.0,), depth: bool = False, stop_when_clear: bool = False,
 ) -> dict[tuple[int, int], dict]:
     """The finished images of ``path`` (an estimates.jsonl); refuses a file written with another
-    ``jitter``, another ``mirrored_search`` (``PoseSettings``), other detection ``scales`` or
+    ``jitter``, another ``mirrored_search`` or ``stop_when_clear`` (``PoseSettings``), other detection ``scales`` or
     with depth where this run has none (or the reverse), whose images a resumed run would mix
     with its own."""
     done = {}
@@ -130,12 +130,9 @@ def read_progress(
                     f"{path}: written with detection jitter {entry.get('jitter')}, this run has {wanted}; "
                     f"use another --out"
                 )
-            written = entry.get("mirrored_search", False)  # files before the option had none
-            if written != mirrored_search:
-                raise InputError(
-                    f"{path}: written with mirrored_search {written}, this run has {mirrored_search}; use "
-                    f"another --out, or {'--mirrored-search' if written else '--no-mirrored-search'} to continue it"
-                )
+            # Files before these options had none: searched with the mirrored search off, every search run.
+            _refuse_other(path, "mirrored_search", entry.get("mirrored_search", False), mirrored_search)
+            _refuse_other(path, "stop_when_clear", entry.get("stop_when_clear", False), stop_when_clear)
             written_scales = [float(v) for v in entry.get("scales", [1.0])]  # files before the option had none
             if written_scales != [float(v) for v in scales]:
                 listed = ",".join(f"{v:g}" for v in written_scales)
@@ -154,6 +151,16 @@ def read_progress(
     return done
 
 
+def _refuse_other(path: Path, setting: str, written: bool, wanted: bool) -> None:
+    """A clear error where ``path`` was written with the search setting ``setting`` otherwise."""
+    if written != wanted:
+        option = "--" + ("" if written else "no-") + setting.replace("_", "-")
+        raise InputError(
+            f"{path}: written with {setting} {written}, this run has {wanted}; use another --out, or {option} "
+            f"to continue it"
+        )
+
+
 def estimates_of(entries: list[dict]) -> list[Estimate]:
     out = []
     for entry in entries:
@@ -169,7 +176,7 @@ _STATE: dict = {}
 def _init_worker(
     root: str, split: str, checkpoint: str | None, obj_ids: tuple[int, ...], device: str, runtime: str,
     refiner: str | None = None, jitter: DetectionJitter | None = None, mirrored_search: bool = False,
-    scales: tuple[float, ...] = (1.0,), depth: bool = False,
+    scales: tuple[float, ...] = (1.0,), depth: bool = False, stop_when_clear: bool = False,
 ) -> None:
     import warnings
 
@@ -186,7 +193,8 @@ def _init_worker(
     _STATE["detector"] = Detector(checkpoint, device, runtime=runtime, refiner=refiner, scales=scales)
     _STATE["targets"] = {i: Target.from_model(i, dataset.model(i)) for i in obj_ids}
     _STATE["jitter"] = jitter
-    _STATE["settings"] = replace(PoseSettings.for_detector(_STATE["detector"]), mirrored_search=mirrored_search)
+    _STATE["settings"] = replace(PoseSettings.for_detector(_STATE["detector"]), mirrored_search=mirrored_search,
+                                 stop_when_clear=stop_when_clear)  # fmt: skip
     _STATE["depth"] = depth
 
 
@@ -223,10 +231,12 @@ def _run_task(task: ImageTask) -> dict:
         "time": round(result.seconds, 4),
         "detection_seconds": round(result.detection_seconds, 4),
         "pose_seconds": {str(k): round(v, 4) for k, v in result.pose_seconds.items()},
+        "searches": {str(k): stages.searches for k, stages in result.stages.items()},
         "detections": len(result.detections),
         "estimates": estimates,
         "jitter": jitter.to_json() if jitter else None,
         "mirrored_search": settings.mirrored_search,
+        "stop_when_clear": settings.stop_when_clear,
         "scales": list(detector.scales),
         "depth": depth is not None,
     }
@@ -258,16 +268,18 @@ def run_evaluation(
     mirrored_search: bool | None = None,
     scales: tuple[float, ...] = (1.0,),
     depth: bool = False,
+    stop_when_clear: bool | None = None,
 ) -> list[dict]:
     """Process every task not yet in OUT/estimates.jsonl, in ``workers`` processes or on the
     Ray cluster ``ray`` (``cornet.parallel.run_tasks``), the detections moved by ``jitter`` if
-    given, the pose search with ``PoseSettings.mirrored_search`` as told (None: its default),
+    given, the pose search with ``PoseSettings.mirrored_search`` and ``stop_when_clear`` as told
+    (None: its defaults),
     the detector on the image pyramid ``scales``, with each image's depth where ``depth``
     (``cornet.pose.depth_refine``); returns all entries of the tasks."""
-    if mirrored_search is None:
-        from cornet.pose import PoseSettings
+    from cornet.pose import PoseSettings
 
-        mirrored_search = PoseSettings().mirrored_search
+    mirrored_search = PoseSettings().mirrored_search if mirrored_search is None else mirrored_search
+    stop_when_clear = PoseSettings().stop_when_clear if stop_when_clear is None else stop_when_clear
     out.mkdir(parents=True, exist_ok=True)
     log = out / "estimates.jsonl"
     if depth:
@@ -276,7 +288,7 @@ def run_evaluation(
             first = dataset.scene_dir(missing[0].scene_id)
             count = f"{len(missing)} of the {len(tasks)} images have"
             raise InputError(f"--depth: {count} no depth image (e.g. in {first}/depth); leave --depth out")
-    done = read_progress(log, jitter, mirrored_search, scales, depth)
+    done = read_progress(log, jitter, mirrored_search, scales, depth, stop_when_clear)
     pending = [t for t in tasks if (t.scene_id, t.im_id) not in done]
     obj_ids = tuple(sorted({o for t in tasks for o in t.obj_ids}))
     if runtime == "onnx" and pending and not str(checkpoint or "").endswith(".onnx"):
@@ -288,7 +300,7 @@ def run_evaluation(
     checkpoint = str(Path(checkpoint).resolve()) if checkpoint else None
     refiner = str(Path(refiner).resolve()) if refiner else None
     init = (str(Path(dataset.root).resolve()), dataset.split, checkpoint, obj_ids, device, runtime, refiner, jitter,
-            mirrored_search, tuple(scales), depth)  # fmt: skip
+            mirrored_search, tuple(scales), depth, stop_when_clear)  # fmt: skip
     bar = None
     if progress:
         from tqdm import tqdm

@@ -21,9 +21,9 @@ from cornet.pose.image_refine import (
     CornerEvidence,
     ImageRefineSettings,
     best_allowed,
-    refine_poses_by_pass,
+    refined_ends,
 )
-from cornet.pose.score import score_poses
+from cornet.pose.refinement_memo import RefinementMemo
 
 
 def along_ray(pose: Pose, factor: float) -> Pose:
@@ -53,9 +53,11 @@ def restart_in_depth(
     scoring_model: CadModel | None = None,
     margin: float = 0.0,
     same_within_mm: float = 0.0,
+    memo: RefinementMemo | None = None,
 ) -> tuple[list[Pose], np.ndarray, np.ndarray]:
     """Each of ``poses`` (N) moved along its ray by each of ``factors`` (:func:`along_ray`),
-    refined against the image (all N × F at once, ``refine_poses_by_pass``), and replaced by
+    refined against the image (all N × F at once, ``image_refine.refined_ends``: from ``memo``
+    where an earlier search of the image refined the same start), and replaced by
     the best-scoring of its restarts (where each pass of the rounds ended) that beats it and
     does not contradict the corners it was found from, ``evidence``
     (``consistent_with_corners``, against the pose itself, not against its moved start).
@@ -72,22 +74,20 @@ def restart_in_depth(
     if not poses or not factors:
         return list(poses), scores.copy(), np.zeros(len(poses), bool)
     starts = [along_ray(pose, f) for pose in poses for f in factors]
-    ends = refine_poses_by_pass(model, starts, gradient, camera, settings, image)  # (P, N × F)
-    moved = [ends[p][k * len(factors) + j] for k in range(len(poses)) for p in range(len(ends))
-             for j in range(len(factors))]  # fmt: skip
-    moved_scores, _, _ = score_poses(scoring_model or model, moved, image, camera, crop, orientation, gradient)
-    moved_scores = moved_scores.reshape(len(poses), len(ends) * len(factors))
+    refinements = refined_ends(model, starts, gradient, camera, settings, image, crop, orientation, scoring_model,
+                               memo)  # fmt: skip
     chosen, chosen_scores = list(poses), scores.copy()
     replaced = np.zeros(len(poses), bool)
-    per_pose = moved_scores.shape[1]
     for k, pose in enumerate(poses):
-        own = moved[k * per_pose : (k + 1) * per_pose]
+        restarts = refinements[k * len(factors) : (k + 1) * len(factors)]
+        own = [r.ends[p] for p in range(settings.passes) for r in restarts]  # by pass, then by factor
+        own_scores = np.array([r.scores[p] for p in range(settings.passes) for r in restarts])
 
         def eligible(end: Pose, end_score: float, k: int = k, pose: Pose = pose) -> bool:
             return end_score > scores[k] + margin or displacement(model, pose, end) > same_within_mm
 
-        j = best_allowed(pose, scores[k], own, moved_scores[k], None if evidence is None else evidence[k], camera,
+        j = best_allowed(pose, scores[k], own, own_scores, None if evidence is None else evidence[k], camera,
                          settings.corner_noise_px, eligible)  # fmt: skip
         if j is not None:
-            chosen[k], chosen_scores[k], replaced[k] = own[j], moved_scores[k, j], True
+            chosen[k], chosen_scores[k], replaced[k] = own[j], own_scores[j], True
     return chosen, chosen_scores, replaced

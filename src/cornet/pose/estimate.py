@@ -38,6 +38,12 @@ With a depth image, every ranking above is multiplied by each pose's agreement w
 With ``mirrored_search``, a cyclic search is followed by a second one under all six
 relabellings (``label_orders`` "any"), and the two searches' results are ranked by confidence
 and suppressed as in step 7: each reaches poses the other misses.
+
+With ``stop_when_clear``, a search of ``fast()``'s budgets runs before them, and each search
+after the first runs only while the best pose so far is not clear (its confidence below
+``clear_confidence``); a later search takes the refinements against the image that an earlier
+one made from the same starts (``reuse_refinements``, ``cornet.pose.refinement_memo``). Past
+``time_budget`` seconds the work still to come is left out (``StageTimes.stop``).
 """
 
 from __future__ import annotations
@@ -65,9 +71,13 @@ from cornet.pose.ransac import (
     point_weights,
     refine_poses,
 )
+from cornet.pose.refinement_memo import RefinementMemo
 from cornet.pose.score import image_gradients, masks_in_image, score_poses, score_poses_with_depth
 from cornet.pose.separation import separations
 from cornet.threads import run_beside, thread_map
+
+# The least confidence of a clear pose (PoseSettings.clear_confidence; bench/early_stop.py).
+CLEAR_CONFIDENCE = 0.5
 
 
 @dataclass(frozen=True)
@@ -135,6 +145,18 @@ class PoseSettings:
     # First poses only from CAD corners with at least this many convex edges (0: all); the
     # others still count as inliers. Leaving the poorly read ones out gained nothing.
     seed_min_convex_edges: int = 0
+    # Run the search of fast()'s budgets first and stop where its best pose is clear: its
+    # confidence at least clear_confidence, a threshold that bench/early_stop.py chose on
+    # validation scenes where such a pose was right 95% of the time or more (with these
+    # exponents: without the separation, confidences run higher).
+    stop_when_clear: bool = True
+    clear_confidence: float = CLEAR_CONFIDENCE
+    # A later search of the image takes the refinements against it that an earlier one made
+    # from the same start (cornet.pose.refinement_memo) instead of making them again.
+    reuse_refinements: bool = True
+    # Seconds for the whole search (None: no limit): when they run out, the stages and
+    # searches still to come are skipped and the best poses so far returned (StageTimes.stop).
+    time_budget: float | None = None
 
     def __post_init__(self) -> None:
         if self.label_orders not in LABEL_ORDERS:
@@ -149,6 +171,8 @@ class PoseSettings:
             raise CornetError(f"depth_restart_per_instance: at least the instance's best pose, got {count}")
         if not self.separation_exponent >= 0:
             raise CornetError(f"separation_exponent must be 0 or more, got {self.separation_exponent}")
+        if self.time_budget is not None and not self.time_budget > 0:
+            raise CornetError(f"time_budget: seconds for the search, more than 0, got {self.time_budget}")
 
     @property
     def orders(self) -> tuple[np.ndarray, ...]:
@@ -159,7 +183,17 @@ class PoseSettings:
         one pass of the image refinement's rounds and no mirrored search: several times faster
         (bench/pose.py), and finds fewer among false detections (docs/pose_settings.md)."""
         return replace(self, max_refined=256, max_scored=32, image_refine_top=12, mirrored_search=False,
-                       image_refine=replace(self.image_refine, passes=1))  # fmt: skip
+                       stop_when_clear=False, image_refine=replace(self.image_refine, passes=1))  # fmt: skip
+
+    def searches(self) -> list[PoseSettings]:
+        """The searches run in turn, each while the poses before it are not clear and time is
+        left: the cheap one first (``stop_when_clear``), the search of these budgets under the
+        cyclic orders, then the mirrored orders too (``mirrored_search``)."""
+        one = replace(self, mirrored_search=False, stop_when_clear=False)
+        chain = [one.fast(), one] if self.stop_when_clear else [one]
+        if self.mirrored_search and self.label_orders != "any":
+            chain.append(replace(one, label_orders="any"))
+        return chain
 
     @staticmethod
     def for_detector(detector) -> PoseSettings:
@@ -213,7 +247,14 @@ class StageTimes:
     image_refinement: float = 0.0
     depth_restart: float = 0.0
     depth: float = 0.0  # the depth stage, where a depth image is given (cornet.pose.depth_refine)
-    counts: dict = field(default_factory=dict)
+    counts: dict = field(default_factory=dict)  # "searches": how many of PoseSettings.searches() ran
+    # Why the search stopped before its last stage: "clear" (the cheap search's pose was clear),
+    # "time budget" (PoseSettings.time_budget ran out), or None.
+    stop: str | None = None
+
+    @property
+    def searches(self) -> int:
+        return self.counts.get("searches", 0)
 
     @property
     def total(self) -> float:
@@ -225,10 +266,26 @@ class StageTimes:
     def add(self, other: StageTimes) -> None:
         """Adds ``other``'s seconds and counts to these (a second search of the same image)."""
         for stage in fields(self):
-            if stage.name != "counts":
+            if stage.name not in ("counts", "stop"):
                 setattr(self, stage.name, getattr(self, stage.name) + getattr(other, stage.name))
         for name, count in other.counts.items():
             self.counts[name] = self.counts.get(name, 0) + count
+        self.stop = self.stop or other.stop
+
+
+@dataclass(frozen=True)
+class Deadline:
+    """The moment (``time.perf_counter``) after which a search leaves out the work still to
+    come; None: no limit."""
+
+    at: float | None
+
+    @staticmethod
+    def after(seconds: float | None) -> Deadline:
+        return Deadline(None if seconds is None else time.perf_counter() + seconds)
+
+    def passed(self) -> bool:
+        return self.at is not None and time.perf_counter() >= self.at
 
 
 def _check_detections(points: np.ndarray) -> np.ndarray:
@@ -409,26 +466,38 @@ def estimate_poses(
             (``cornet.pipeline.run_image`` runs both).
     """
     times = times if times is not None else StageTimes()
+    deadline = Deadline.after(settings.time_budget)
     depth_settings = depth_settings or DepthSettings()
     if depth is not None:
         depth = np.asarray(depth, np.float32)
-    twice = settings.mirrored_search and settings.label_orders != "any"
-    if twice and image_gradient is None and len(corners) and len(detected_points):
+    chain = settings.searches()
+    if len(chain) > 1 and image_gradient is None and len(corners) and len(detected_points):
         camera.check_image(image)
-        image_gradient = image_gradients(image)  # once for both searches and the merge
-    results = _search(model, corners, detected_points, image, camera, settings, times, image_gradient,
-                      detection_scores, depth, depth_settings)  # fmt: skip
-    if not twice:
-        return results
-    mirrored = replace(settings, label_orders="any", mirrored_search=False)
-    second_times = StageTimes()
-    second = _search(model, corners, detected_points, image, camera, mirrored, second_times, image_gradient,
-                     detection_scores, depth, depth_settings)  # fmt: skip
-    times.add(second_times)
-    start = time.perf_counter()
-    merged = _merge_searches(model, results + second, image, camera, settings, image_gradient)
-    times.scoring += time.perf_counter() - start
-    return merged
+        image_gradient = image_gradients(image)  # once for every search and the merges
+    memo = RefinementMemo(settings.image_refine.merge_within) if settings.reuse_refinements else None
+    results: list[PoseHypothesis] = []
+    for index, search in enumerate(chain):
+        if index and times.stop == "time budget":  # the search before was cut short
+            break
+        if index and settings.stop_when_clear and results and results[0].confidence >= settings.clear_confidence:
+            times.stop = "clear"
+            break
+        if index and deadline.passed():
+            times.stop = "time budget"
+            break
+        search_times = times if index == 0 else StageTimes()
+        found = _search(model, corners, detected_points, image, camera, search, search_times, image_gradient,
+                        detection_scores, depth, depth_settings, deadline, memo)  # fmt: skip
+        if index == 0:
+            results = found
+            continue
+        times.add(search_times)
+        start = time.perf_counter()
+        results = _merge_searches(model, results + found, image, camera, settings, image_gradient)
+        times.scoring += time.perf_counter() - start
+    if memo is not None:
+        times.counts["refinements reused"] = memo.hits
+    return results
 
 
 def _merge_searches(
@@ -463,9 +532,13 @@ def _search(
     detection_scores: np.ndarray | None,
     depth: np.ndarray | None = None,
     depth_settings: DepthSettings | None = None,
+    deadline: Deadline | None = None,
+    memo: RefinementMemo | None = None,
 ) -> list[PoseHypothesis]:
     """One search of the steps above, under ``settings.label_orders``; with ``depth``, every
-    ranking times each pose's depth agreement ** ``depth_settings.exponent``."""
+    ranking times each pose's depth agreement ** ``depth_settings.exponent``. Past the
+    ``deadline``, the refinements against the image (steps 6 and 8) are left out; those in
+    ``memo`` (an earlier search of the image) are taken from it."""
     if len(corners) == 0:
         raise CornetError(
             f"{model.name}: the model has no corners; CorNet estimates poses from 3D corners "
@@ -474,6 +547,8 @@ def _search(
     camera.check_image(image)
     detected = _check_detections(detected_points)
     detection_weights = _detection_weights(detection_scores, len(detected), settings.score_exponent)
+    times.counts["searches"] = times.counts.get("searches", 0) + 1
+    deadline = deadline or Deadline.after(None)
     if len(detected) == 0:
         return []
 
@@ -593,7 +668,9 @@ def _search(
 
     start = time.perf_counter()
     full_masks = masks_in_image(masks, windows, camera)
-    top = _distinct_best(poses, ranking, settings.image_refine_top, settings.cluster_angle_deg,
+    out_of_time = deadline.passed()
+    refined_count = 0 if out_of_time else settings.image_refine_top
+    top = _distinct_best(poses, ranking, refined_count, settings.cluster_angle_deg,
                          settings.cluster_distance * diameter)  # fmt: skip
 
     def evidence_of(k: int) -> CornerEvidence:
@@ -606,7 +683,7 @@ def _search(
     if len(top):
         refined_poses, scores[top], replaced, refined_masks, refined_windows = refine_where_better(
             model, [poses[k] for k in top], scores[top], image, gradient, camera, settings.image_refine,
-            settings.score_crop, settings.orientation_score, [evidence_of(k) for k in top], scoring_model,
+            settings.score_crop, settings.orientation_score, [evidence_of(k) for k in top], scoring_model, memo,
         )  # fmt: skip
         for k, pose in zip(top, refined_poses, strict=True):
             poses[k] = pose
@@ -634,7 +711,10 @@ def _search(
     times.scoring += time.perf_counter() - start
 
     start = time.perf_counter()
-    restarted = chosen[: settings.depth_restart_top]
+    out_of_time = out_of_time or deadline.passed()
+    if out_of_time:
+        times.stop = "time budget"
+    restarted = [] if out_of_time else chosen[: settings.depth_restart_top]
     if restarted and settings.depth_restarts and settings.separation_exponent:
         # A pose too far in depth, which the restarts bring home, separates the colours poorly
         # and may rank below a wrong one: the best ranked without the separation restart too.
@@ -649,7 +729,7 @@ def _search(
             model, [poses[k] for k in restarted], scores[restarted], image, gradient, camera,
             settings.depth_restarts, settings.image_refine, settings.score_crop, settings.orientation_score,
             [evidence_of(k) for k in restarted], scoring_model, settings.tie_margin or 0.0,
-            settings.cluster_distance * diameter,
+            settings.cluster_distance * diameter, memo,
         )  # fmt: skip
         for k, pose in zip(restarted, moved_poses, strict=True):
             poses[k] = pose

@@ -45,6 +45,7 @@ from cornet.corners import Corners
 from cornet.errors import CornetError
 from cornet.geometry import Camera, Pose, project, project_points, twist_jacobian
 from cornet.mesh import CadModel
+from cornet.pose.refinement_memo import Refinement, RefinementMemo
 from cornet.pose.score import (
     ScoreWindows,
     occupied_box,
@@ -751,6 +752,7 @@ def refine_where_better(
     orientation: bool = True,
     evidence: list[CornerEvidence] | None = None,
     scoring_model: CadModel | None = None,
+    memo: RefinementMemo | None = None,
 ) -> tuple[list[Pose], np.ndarray, np.ndarray, np.ndarray, ScoreWindows]:
     """Refine each pose (:func:`refine_to_image`) and keep the result where its gradient score
     beats the pose's ``scores`` (N,), computed with the same ``crop`` and ``orientation``, and
@@ -763,29 +765,63 @@ def refine_where_better(
     ``model`` is refined against the image in full detail (a simplified mesh's outline is
     off by its cell size, a bias the refinement would follow); ``scoring_model`` (default:
     ``model``) is the one ``scores`` were computed with.
+    Refinements already in ``memo`` (an earlier search of the image) are taken from it.
 
     Returns:
         the poses (N,), their scores (N,), which were replaced (N,) bool, and the crop masks
         (N, h, w) and windows of the refined poses as scored (``cornet.pose.score.score_poses``;
         those of the replaced poses are the kept poses' own).
     """
-    ends = refine_poses_by_pass(model, poses, gradient, camera, settings, image)  # (P, N)
-    flat = [pose for pass_ends in ends for pose in pass_ends]
-    flat_scores, flat_masks, flat_windows = score_poses(scoring_model or model, flat, image, camera, crop,
-                                                        orientation, gradient)  # fmt: skip
-    count = len(poses)
-    end_scores = flat_scores.reshape(len(ends), count)
+    refinements = refined_ends(model, poses, gradient, camera, settings, image, crop, orientation, scoring_model,
+                               memo)  # fmt: skip
     scores = np.asarray(scores, dtype=float)
     chosen, chosen_scores = list(poses), scores.copy()
-    replaced = np.zeros(count, bool)
-    pick = (len(ends) - 1) * count + np.arange(count)  # the last pass's, where none is kept
-    for k, start in enumerate(poses):
-        own = [pass_ends[k] for pass_ends in ends]
-        p = best_allowed(start, scores[k], own, end_scores[:, k], None if evidence is None else evidence[k], camera,
-                         settings.corner_noise_px, overruled_by=settings.image_overrules_corners_by)  # fmt: skip
+    replaced = np.zeros(len(poses), bool)
+    picks = []
+    for k, (start, refinement) in enumerate(zip(poses, refinements, strict=True)):
+        p = best_allowed(start, scores[k], refinement.ends, refinement.scores,
+                         None if evidence is None else evidence[k], camera, settings.corner_noise_px,
+                         overruled_by=settings.image_overrules_corners_by)  # fmt: skip
         if p is not None:
-            chosen[k], chosen_scores[k], replaced[k], pick[k] = own[p], end_scores[p, k], True, p * count + k
-    return chosen, chosen_scores, replaced, flat_masks[pick], flat_windows.take(pick)
+            chosen[k], chosen_scores[k], replaced[k] = refinement.ends[p], refinement.scores[p], True
+        picks.append(len(refinement.ends) - 1 if p is None else p)  # the last pass's, where none is kept
+    kept = list(zip(refinements, picks, strict=True))
+    masks = np.stack([r.masks[p] for r, p in kept])
+    windows = ScoreWindows([r.windows.cameras[p] for r, p in kept], np.array([r.windows.scale[p] for r, p in kept]),
+                           np.array([r.windows.origin[p] for r, p in kept]))  # fmt: skip
+    return chosen, chosen_scores, replaced, masks, windows
+
+
+def refined_ends(
+    model: CadModel,
+    poses: list[Pose],
+    gradient: np.ndarray,
+    camera: Camera,
+    settings: ImageRefineSettings,
+    image: np.ndarray,
+    crop: tuple[int, int],
+    orientation: bool,
+    scoring_model: CadModel | None = None,
+    memo: RefinementMemo | None = None,
+) -> list[Refinement]:
+    """Each of ``poses`` (N) refined against the image (``refine_poses_by_pass``, all at once)
+    and the ends of its passes scored (``scoring_model``, ``crop``, ``orientation``); taken from
+    ``memo`` where it holds a refinement of a start within reach, and remembered there."""
+    key = (settings, crop, orientation)
+    known = [None if memo is None else memo.find(key, pose) for pose in poses]
+    fresh = [k for k, refinement in enumerate(known) if refinement is None]
+    if fresh:
+        ends = refine_poses_by_pass(model, [poses[k] for k in fresh], gradient, camera, settings, image)  # (P, F)
+        flat = [pose for pass_ends in ends for pose in pass_ends]
+        flat_scores, flat_masks, flat_windows = score_poses(scoring_model or model, flat, image, camera, crop,
+                                                            orientation, gradient)  # fmt: skip
+        for i, k in enumerate(fresh):
+            own = np.arange(len(ends)) * len(fresh) + i
+            known[k] = Refinement([pass_ends[i] for pass_ends in ends], flat_scores[own], flat_masks[own],
+                                  flat_windows.take(own))  # fmt: skip
+            if memo is not None:
+                memo.add(key, poses[k], known[k])
+    return known
 
 
 def best_allowed(
