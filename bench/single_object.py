@@ -4,7 +4,7 @@
                                   [--score-threshold 0.3] [--label-orders cyclic|any]
                                   [--seed-min-convex-edges K] [--score-exponent G]
                                   [--separation-exponent E] [--no-mirrored-search] [--no-stop-when-clear]
-                                  [--depth]
+                                  [--no-reuse-refinements] [--depth]
 
 For each of the T-LESS objects 7, 8, 20, 26, 29 (never seen in training), renders
 ``--scenes`` scenes with that object alone on a textured plane (no clutter, no occlusion,
@@ -79,6 +79,10 @@ def main() -> None:
         "--stop-when-clear", action=argparse.BooleanOptionalAction,
         help="PoseSettings.stop_when_clear (default: the search's)",
     )  # fmt: skip
+    parser.add_argument(
+        "--reuse-refinements", action=argparse.BooleanOptionalAction,
+        help="PoseSettings.reuse_refinements (default: the search's)",
+    )  # fmt: skip
     parser.add_argument("--depth", action="store_true", help="give the search the scenes' depth images (RGB-D)")
     args = parser.parse_args()
     warnings.simplefilter("ignore", MeshWarning)
@@ -94,6 +98,8 @@ def main() -> None:
         settings = replace(settings, mirrored_search=args.mirrored_search)
     if args.stop_when_clear is not None:
         settings = replace(settings, stop_when_clear=args.stop_when_clear)
+    if args.reuse_refinements is not None:
+        settings = replace(settings, reuse_refinements=args.reuse_refinements)
     mirrored = ", and the mirrored ones in a second search" if settings.mirrored_search else ""
     clear = "; stops after its first search where that one's pose is clear" if settings.stop_when_clear else ""
     print(f"pose search tries the {settings.label_orders} orders{mirrored}{clear}")

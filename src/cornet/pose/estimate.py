@@ -145,7 +145,7 @@ class PoseSettings:
     # First poses only from CAD corners with at least this many convex edges (0: all); the
     # others still count as inliers. Leaving the poorly read ones out gained nothing.
     seed_min_convex_edges: int = 0
-    # Run the search of fast()'s budgets first and stop where its best pose is clear: its
+    # Run a search of fast()'s budgets first and stop where its best pose is clear: its
     # confidence at least clear_confidence, a threshold that bench/early_stop.py chose on
     # validation scenes where such a pose was right 95% of the time or more (with these
     # exponents: without the separation, confidences run higher).
@@ -187,10 +187,14 @@ class PoseSettings:
 
     def searches(self) -> list[PoseSettings]:
         """The searches run in turn, each while the poses before it are not clear and time is
-        left: the cheap one first (``stop_when_clear``), the search of these budgets under the
-        cyclic orders, then the mirrored orders too (``mirrored_search``)."""
+        left: the cheap one first (``stop_when_clear``: ``fast()``'s budgets, this refinement
+        against the image), the search of these budgets under the cyclic orders, then the
+        mirrored orders too (``mirrored_search``)."""
         one = replace(self, mirrored_search=False, stop_when_clear=False)
-        chain = [one.fast(), one] if self.stop_when_clear else [one]
+        # The cheap search keeps both passes of the refinement against the image: with one, a
+        # clear pose was at times a little further off than the full search leaves it.
+        cheap = replace(one.fast(), image_refine=self.image_refine)
+        chain = [cheap, one] if self.stop_when_clear else [one]
         if self.mirrored_search and self.label_orders != "any":
             chain.append(replace(one, label_orders="any"))
         return chain
