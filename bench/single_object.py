@@ -4,7 +4,7 @@
                                   [--score-threshold 0.3] [--label-orders cyclic|any]
                                   [--seed-min-convex-edges K] [--score-exponent G]
                                   [--separation-exponent E] [--no-mirrored-search] [--no-stop-when-clear]
-                                  [--no-reuse-refinements] [--depth]
+                                  [--no-reuse-refinements] [--fast] [--depth]
 
 For each of the T-LESS objects 7, 8, 20, 26, 29 (never seen in training), renders
 ``--scenes`` scenes with that object alone on a textured plane (no clutter, no occlusion,
@@ -75,6 +75,7 @@ def main() -> None:
         "--mirrored-search", action=argparse.BooleanOptionalAction,
         help="PoseSettings.mirrored_search (default: the search's)",
     )  # fmt: skip
+    parser.add_argument("--fast", action="store_true", help="PoseSettings.fast(): the smaller budgets, one search")
     parser.add_argument(
         "--stop-when-clear", action=argparse.BooleanOptionalAction,
         help="PoseSettings.stop_when_clear (default: the search's)",
@@ -88,6 +89,8 @@ def main() -> None:
     warnings.simplefilter("ignore", MeshWarning)
     detector = Detector(args.checkpoint, score_threshold=args.score_threshold, refiner=args.refiner)
     settings = replace(PoseSettings.for_detector(detector), label_orders=args.label_orders or detector.label_orders)
+    if args.fast:
+        settings = settings.fast()
     if args.seed_min_convex_edges is not None:
         settings = replace(settings, seed_min_convex_edges=args.seed_min_convex_edges)
     if args.score_exponent is not None:
