@@ -842,27 +842,30 @@ def estimate_settings(args, detections_file: dict | None, detector) -> PoseSetti
             raise CornetError(f"--refine-top: a count of poses cannot be negative, got {args.refine_top}")
         settings = replace(settings, image_refine_top=args.refine_top)
     if args.score_exponent is not None:
-        try:
-            settings = replace(settings, score_exponent=args.score_exponent)
-        except CornetError as error:  # PoseSettings checks it; the message names the option
-            raise CornetError(f"--score-exponent: {error}") from None
+        settings = _checked_replace(settings, "--score-exponent", score_exponent=args.score_exponent)
     if args.mirrored_search is not None:
         settings = replace(settings, mirrored_search=args.mirrored_search)
     if args.stop_when_clear is not None:
         settings = replace(settings, stop_when_clear=args.stop_when_clear)
     if args.time_budget is not None:
-        try:
-            settings = replace(settings, time_budget=args.time_budget)
-        except CornetError as error:  # PoseSettings checks it; the message names the option
-            raise CornetError(f"--time-budget: {error}") from None
+        settings = _checked_replace(settings, "--time-budget", time_budget=args.time_budget)
     if args.image_overrules_corners_by is not None:
         margin = _overrule_margin(args.image_overrules_corners_by)
-        try:
-            overruling = replace(settings.image_refine, image_overrules_corners_by=margin)
-        except CornetError as error:  # ImageRefineSettings checks it; the message names the option
-            raise CornetError(f"--image-overrules-corners-by: {error}") from None
+        overruling = _checked_replace(settings.image_refine, "--image-overrules-corners-by",
+                                      image_overrules_corners_by=margin)  # fmt: skip
         settings = replace(settings, image_refine=overruling)
     return replace(settings, max_results=args.max_poses)
+
+
+def _checked_replace(settings, option: str, **changes):
+    """``replace(settings, **changes)``; the settings' own check of a value, if it fails, as an
+    error that names the command-line ``option`` the value came from."""
+    from dataclasses import replace
+
+    try:
+        return replace(settings, **changes)
+    except CornetError as error:
+        raise CornetError(f"{option}: {error}") from None
 
 
 def _estimate_depth(args, camera):
