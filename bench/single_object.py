@@ -4,7 +4,7 @@
                                   [--score-threshold 0.3] [--label-orders cyclic|any]
                                   [--seed-min-convex-edges K] [--score-exponent G]
                                   [--separation-exponent E] [--no-mirrored-search] [--no-stop-when-clear]
-                                  [--no-reuse-refinements] [--fast] [--depth]
+                                  [--no-reuse-refinements] [--clear-confidence C] [--fast] [--depth]
 
 For each of the T-LESS objects 7, 8, 20, 26, 29 (never seen in training), renders
 ``--scenes`` scenes with that object alone on a textured plane (no clutter, no occlusion,
@@ -84,6 +84,9 @@ def main() -> None:
         "--reuse-refinements", action=argparse.BooleanOptionalAction,
         help="PoseSettings.reuse_refinements (default: the search's)",
     )  # fmt: skip
+    parser.add_argument(
+        "--clear-confidence", type=float, help="PoseSettings.clear_confidence (default: the search's)"
+    )
     parser.add_argument("--depth", action="store_true", help="give the search the scenes' depth images (RGB-D)")
     args = parser.parse_args()
     warnings.simplefilter("ignore", MeshWarning)
@@ -101,6 +104,8 @@ def main() -> None:
         settings = replace(settings, mirrored_search=args.mirrored_search)
     if args.stop_when_clear is not None:
         settings = replace(settings, stop_when_clear=args.stop_when_clear)
+    if args.clear_confidence is not None:
+        settings = replace(settings, clear_confidence=args.clear_confidence)
     if args.reuse_refinements is not None:
         settings = replace(settings, reuse_refinements=args.reuse_refinements)
     mirrored = ", and the mirrored ones in a second search" if settings.mirrored_search else ""

@@ -698,3 +698,31 @@ def test_the_pyramids_detections_of_a_near_box_lie_at_its_corners_in_the_full_im
     arms = np.linalg.norm(found.points[nearest, 1:4] - found.points[nearest, :1], axis=2).mean()
     true_arms = np.linalg.norm(truth[:, 1:4] - truth[:, :1], axis=2).mean() * 2
     assert 0.65 < arms / true_arms < 1.4  # measured: 0.81 (0.74 from the full image alone)
+
+
+def test_blended_detectors_lie_between_their_two_ends_and_refuse_other_architectures(tmp_path):
+    from cornet.detector.interpolate import interpolate_checkpoints
+
+    torch.manual_seed(2)
+    first, second = build_model(TINY).eval(), build_model(TINY).eval()
+    save_checkpoint(tmp_path / "a.pt", first, TINY, spacing=20.0, input_size=(384, 384), step=3)
+    save_checkpoint(tmp_path / "b.pt", second, TINY, spacing=20.0, input_size=(384, 384))
+    ends = [load_model(tmp_path / name)[0].state_dict() for name in ("a.pt", "b.pt")]
+    for weight, expected in ((0.0, ends[0]), (1.0, ends[1])):
+        interpolate_checkpoints(tmp_path / "a.pt", tmp_path / "b.pt", weight, tmp_path / "end.pt")
+        blended = load_model(tmp_path / "end.pt")[0].state_dict()  # fp16 storage: to its precision
+        for key, value in expected.items():
+            assert torch.allclose(blended[key].float(), value.float(), rtol=1e-3, atol=1e-3), key
+    interpolate_checkpoints(tmp_path / "a.pt", tmp_path / "b.pt", 0.25, tmp_path / "mid.pt")
+    model, payload = load_model(tmp_path / "mid.pt")
+    assert payload["step"] == 3 and payload["interpolated"]["weight"] == 0.25
+    key = next(k for k, v in ends[0].items() if v.is_floating_point() and not torch.equal(v, ends[1][k]))
+    assert torch.allclose(model.state_dict()[key], 0.75 * ends[0][key] + 0.25 * ends[1][key], rtol=1e-3, atol=1e-3)
+
+    other = dataclasses.replace(TINY, head_hidden=64)
+    save_checkpoint(tmp_path / "c.pt", build_model(other), other, spacing=20.0, input_size=(384, 384))
+    with pytest.raises(CheckpointError, match="differ in config"):
+        interpolate_checkpoints(tmp_path / "a.pt", tmp_path / "c.pt", 0.5, tmp_path / "x.pt")
+    with pytest.raises(CheckpointError, match=r"weight must lie in \[0, 1\]"):
+        interpolate_checkpoints(tmp_path / "a.pt", tmp_path / "b.pt", 1.5, tmp_path / "x.pt")
+    assert not (tmp_path / "x.pt").exists()

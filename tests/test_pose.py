@@ -257,6 +257,45 @@ def test_a_later_search_takes_the_refinements_an_earlier_one_made_from_the_same_
         assert (times.counts.get("refinements reused", 0) > 0) is reuse
 
 
+def test_searches_that_differ_in_their_budgets_alone_share_their_clusters_and_end_where_each_would_alone(
+    tless_models,
+):
+    from cornet.pose.depth_refine import DepthSettings
+    from cornet.pose.estimate import _search
+    from cornet.pose.refinement_memo import ClusterMemo
+
+    model, corners, pose, image, detected = _eight_precise_corners_among_eight_outliers(tless_models)
+    cheap, full = PoseSettings().searches()[:2]
+
+    def search(settings: PoseSettings, clusters: ClusterMemo | None) -> tuple[list[PoseHypothesis], StageTimes]:
+        times = StageTimes()
+        found = _search(model, corners, detected, image, CAMERA, settings, times, None, None, None, DepthSettings(),
+                        clusters=clusters)  # fmt: skip
+        return found, times
+
+    for first, second in ((cheap, full), (full, cheap)):  # the larger budget after the smaller, and before it
+        alone_clusters = ClusterMemo()
+        alone, _ = search(second, alone_clusters)
+        clusters = ClusterMemo()
+        _, first_times = search(first, clusters)
+        after, times = search(second, clusters)
+        assert clusters.hits == 1 and times.pnp == 0 and times.inliers == 0  # hypotheses and pools taken
+        # Each pool's clusters begin with the other search's (the clustering is greedy): those are
+        # refined once. The counts hold each refined cluster and its start.
+        assert times.counts["clusters reused"] == min(first_times.counts["clusters"], times.counts["clusters"]) // 2
+        key = replace(second, max_refined=0, max_scored=0, image_refine_top=0)
+        for pool in (0, 1):  # the clusters refined as the search alone refines them (a batch's last digits apart)
+            shared, own = clusters.refined(key, pool), alone_clusters.refined(key, pool)
+            assert np.array_equal(shared.starts[: len(own.starts)], own.starts)
+            assert np.allclose(shared.R[: len(own.starts)], own.R, atol=1e-8)
+            assert np.allclose(shared.t[: len(own.starts)], own.t, atol=1e-5)
+        assert _add(model, after[0].pose, alone[0].pose) < 1e-3
+        assert _add(model, after[0].pose, pose) < 0.02 * model.diameter
+        assert after[0].confidence == pytest.approx(alone[0].confidence, abs=1e-6)
+    _, times = search(replace(full, label_orders="any"), clusters)  # other hypotheses: nothing shared
+    assert clusters.hits == 1 and "clusters reused" not in times.counts and times.pnp > 0
+
+
 def test_merged_searches_keep_each_instance_once_the_most_confident_pose_of_it():
     model = pocket_block().model
     left = Pose(np.eye(3), np.array([-80.0, 0.0, 700.0]))

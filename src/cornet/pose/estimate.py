@@ -42,7 +42,8 @@ and suppressed as in step 7: each reaches poses the other misses.
 With ``stop_when_clear``, a search of ``fast()``'s budgets runs before them, and each search
 after the first runs only while the best pose so far is not clear (its confidence below
 ``clear_confidence``); a later search takes the refinements against the image that an earlier
-one made from the same starts (``reuse_refinements``, ``cornet.pose.refinement_memo``). Past
+one made from the same starts, and the cyclic search the cheap one's hypotheses and refined
+clusters (``reuse_refinements``, ``cornet.pose.refinement_memo``). Past
 ``time_budget`` seconds the work still to come is left out (``StageTimes.stop``).
 """
 
@@ -71,7 +72,7 @@ from cornet.pose.ransac import (
     point_weights,
     refine_poses,
 )
-from cornet.pose.refinement_memo import RefinementMemo
+from cornet.pose.refinement_memo import ClusterMemo, RefinedClusters, RefinementMemo
 from cornet.pose.score import image_gradients, masks_in_image, score_poses, score_poses_with_depth
 from cornet.pose.separation import separations
 from cornet.threads import run_beside, thread_map
@@ -152,7 +153,8 @@ class PoseSettings:
     stop_when_clear: bool = True
     clear_confidence: float = CLEAR_CONFIDENCE
     # A later search of the image takes the refinements against it that an earlier one made
-    # from the same start (cornet.pose.refinement_memo) instead of making them again.
+    # from the same start, and the hypotheses and refined clusters of one that differed in its
+    # budgets alone (cornet.pose.refinement_memo), instead of making them again.
     reuse_refinements: bool = True
     # Seconds for the whole search (None: no limit): when they run out, the stages and
     # searches still to come are skipped and the best poses so far returned (StageTimes.stop).
@@ -479,6 +481,7 @@ def estimate_poses(
         camera.check_image(image)
         image_gradient = image_gradients(image)  # once for every search and the merges
     memo = RefinementMemo(settings.image_refine.merge_within) if settings.reuse_refinements else None
+    clusters = ClusterMemo() if settings.reuse_refinements else None
     results: list[PoseHypothesis] = []
     for index, search in enumerate(chain):
         if index and times.stop == "time budget":  # the search before was cut short
@@ -491,7 +494,7 @@ def estimate_poses(
             break
         search_times = times if index == 0 else StageTimes()
         found = _search(model, corners, detected_points, image, camera, search, search_times, image_gradient,
-                        detection_scores, depth, depth_settings, deadline, memo)  # fmt: skip
+                        detection_scores, depth, depth_settings, deadline, memo, clusters)  # fmt: skip
         if index == 0:
             results = found
             continue
@@ -538,11 +541,13 @@ def _search(
     depth_settings: DepthSettings | None = None,
     deadline: Deadline | None = None,
     memo: RefinementMemo | None = None,
+    clusters: ClusterMemo | None = None,
 ) -> list[PoseHypothesis]:
     """One search of the steps above, under ``settings.label_orders``; with ``depth``, every
     ranking times each pose's depth agreement ** ``depth_settings.exponent``. Past the
     ``deadline``, the refinements against the image (steps 6 and 8) are left out; those in
-    ``memo`` (an earlier search of the image) are taken from it."""
+    ``memo`` (an earlier search of the image) are taken from it, and so are the hypotheses,
+    pools and refined clusters in ``clusters`` of a search that differed in its budgets alone."""
     if len(corners) == 0:
         raise CornetError(
             f"{model.name}: the model has no corners; CorNet estimates poses from 3D corners "
@@ -560,50 +565,69 @@ def _search(
     pending_gradient = None if image_gradient is not None else run_beside(lambda: image_gradients(image))
     start = time.perf_counter()
     model_points = corners.control_points(settings.spacing)
-    seeds = seed_corners(corners, settings.seed_min_convex_edges)
-    hypotheses = all_hypotheses(corners.apex[seeds], corners.axes[seeds], settings.spacing, detected, camera,
-                                settings.orders)  # fmt: skip
-    hypotheses = replace(hypotheses, corner=seeds[hypotheses.corner])
-    times.pnp += time.perf_counter() - start
-    times.counts["hypotheses"] = len(hypotheses)
-
-    start = time.perf_counter()
     rules = settings.match_rules()
-    pools = []
-    all_matches = match_detections(hypotheses, model_points, corners.outward, detected, camera, rules, settings.orders,
-                                   detection_weights)  # fmt: skip
-    for rule, matches in zip(rules, all_matches, strict=True):
-        inliers = matches.inliers(rule.tolerance)
-        counts = inliers.sum(axis=1)
-        # Ties in inliers are broken by the mean error, so the most precise pose leads a cluster.
-        mean_error = np.where(inliers, matches.error, 0).sum(axis=1) / np.maximum(counts, 1)
-        priority = counts - 0.5 * mean_error
-        keep = np.flatnonzero(counts >= settings.min_inliers)
-        keep = keep[np.argsort(-priority[keep], kind="stable")][: settings.max_clustered]
-        pools.append((rule, keep, priority))
-    times.inliers += time.perf_counter() - start
+    # Everything up to the refined clusters depends on these settings alone, not on the budgets.
+    cluster_key = replace(settings, max_refined=0, max_scored=0, image_refine_top=0)
+    known = clusters.pools(cluster_key) if clusters is not None else None
+    if known is not None:
+        hypotheses, pools = known
+    else:
+        seeds = seed_corners(corners, settings.seed_min_convex_edges)
+        hypotheses = all_hypotheses(corners.apex[seeds], corners.axes[seeds], settings.spacing, detected, camera,
+                                    settings.orders)  # fmt: skip
+        hypotheses = replace(hypotheses, corner=seeds[hypotheses.corner])
+        times.pnp += time.perf_counter() - start
+
+        start = time.perf_counter()
+        pools = []
+        all_matches = match_detections(hypotheses, model_points, corners.outward, detected, camera, rules,
+                                       settings.orders, detection_weights)  # fmt: skip
+        for rule, matches in zip(rules, all_matches, strict=True):
+            inliers = matches.inliers(rule.tolerance)
+            counts = inliers.sum(axis=1)
+            # Ties in inliers are broken by the mean error, so the most precise pose leads a cluster.
+            mean_error = np.where(inliers, matches.error, 0).sum(axis=1) / np.maximum(counts, 1)
+            priority = counts - 0.5 * mean_error
+            keep = np.flatnonzero(counts >= settings.min_inliers)
+            keep = keep[np.argsort(-priority[keep], kind="stable")][: settings.max_clustered]
+            pools.append((rule, keep, priority))
+        if clusters is not None:
+            clusters.add_pools(cluster_key, hypotheses, pools)
+        times.inliers += time.perf_counter() - start
+    times.counts["hypotheses"] = len(hypotheses)
     if all(len(keep) == 0 for _, keep, _ in pools):
         return []
 
     start = time.perf_counter()
     diameter = model.diameter
 
-    def refine_pool(pool: tuple[MatchRule, np.ndarray, np.ndarray]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        rule, keep, priority = pool
-        clusters = cluster_poses(
+    def refine_pool(index: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
+        rule, keep, priority = pools[index]
+        starts = keep[cluster_poses(
             hypotheses.R[keep],
             hypotheses.t[keep],
             priority[keep],
             np.radians(settings.cluster_angle_deg),
             settings.cluster_distance * diameter,
             max(1, settings.max_refined // len(rules)),
-        )
-        R, t = _refine_hypotheses(hypotheses.take(keep[clusters]), rule, settings, model_points, corners, detected,
+        )]  # fmt: skip
+        # Each cluster is refined on its own: those an earlier search refined are taken as they are.
+        before = clusters.refined(cluster_key, index) if clusters is not None else None
+        reused = 0 if before is None else min(len(before.starts), len(starts))
+        if reused and not np.array_equal(before.starts[:reused], starts[:reused]):
+            reused = 0
+        R, t = _refine_hypotheses(hypotheses.take(starts[reused:]), rule, settings, model_points, corners, detected,
                                   camera, detection_weights)  # fmt: skip
-        return keep[clusters], R, t
+        if reused:
+            R, t = np.concatenate([before.R[:reused], R]), np.concatenate([before.t[:reused], t])
+        if clusters is not None:
+            clusters.add_refined(cluster_key, index, RefinedClusters(starts, R, t))
+        return starts, R, t, reused
 
     rotations, translations, sources = [], [], []
-    for starts, R, t in thread_map(refine_pool, [pool for pool in pools if len(pool[1])]):
+    for starts, R, t, reused in thread_map(refine_pool, [k for k, pool in enumerate(pools) if len(pool[1])]):
+        if reused:
+            times.counts["clusters reused"] = times.counts.get("clusters reused", 0) + reused
         # The starts stay candidates beside their refinements (as in LO-RANSAC): where false
         # detections outnumber true ones, refining on all inliers can drag an exact pose away.
         rotations += [R, hypotheses.R[starts]]

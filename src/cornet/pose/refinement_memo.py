@@ -1,4 +1,5 @@
-"""Refinements against one image remembered by their start, for the searches after the first.
+"""What the first search of an image made, for the searches after it: refinements against the
+image by their start, and the hypotheses and clusters of a search of other budgets.
 
 The searches of one object in one image (``PoseSettings.searches``: the cheap one, the cyclic
 orders, the mirrored ones too) reach many of the same poses, and refining a pose against the
@@ -7,6 +8,10 @@ start within ``within`` of one refined before (the refinement's own ``merge_with
 that close follow one another to one end anyway) is taken from here instead of being made
 again. Only the refinement is taken; whether its end is kept stays each search's decision,
 made from its own corners (``image_refine.best_allowed``).
+
+The cheap search and the full one under the same orders differ in their budgets alone: the
+later one takes the earlier one's hypotheses, pools and clusters refined on the corners
+(``ClusterMemo``) and refines only the clusters its larger budget adds.
 """
 
 from __future__ import annotations
@@ -60,3 +65,42 @@ class RefinementMemo:
         rotations.append(start.R)
         translations.append(start.t)
         refinements.append(refinement)
+
+
+@dataclass(frozen=True)
+class RefinedClusters:
+    """A pool's clusters refined on the corners: the hypotheses' indices (C,), in the order the
+    clustering chose them, and their refined rotations (C, 3, 3) and translations (C, 3)."""
+
+    starts: np.ndarray
+    R: np.ndarray
+    t: np.ndarray
+
+
+class ClusterMemo:
+    """What the first steps of a search of one image made, for a later search whose settings
+    differ only in its budgets (``key``): its hypotheses and pools, and each pool's clusters
+    refined on the corners. The clustering is greedy, so a larger budget's clusters begin with
+    a smaller one's; only those past them are refined again."""
+
+    def __init__(self) -> None:
+        self._pools: dict[object, tuple] = {}
+        self._refined: dict[tuple[object, int], RefinedClusters] = {}
+        self.hits = 0
+
+    def pools(self, key: object) -> tuple | None:
+        """(hypotheses, pools) of an earlier search under ``key``, or None."""
+        found = self._pools.get(key)
+        self.hits += found is not None
+        return found
+
+    def add_pools(self, key: object, hypotheses, pools) -> None:
+        self._pools[key] = (hypotheses, pools)
+
+    def refined(self, key: object, pool: int) -> RefinedClusters | None:
+        return self._refined.get((key, pool))
+
+    def add_refined(self, key: object, pool: int, clusters: RefinedClusters) -> None:
+        known = self._refined.get((key, pool))
+        if known is None or len(clusters.starts) > len(known.starts):
+            self._refined[(key, pool)] = clusters
