@@ -16,6 +16,8 @@ import torch
 from cornet.detector.checkpoint import CheckpointError, read_checkpoint
 from cornet.io import write_bytes
 
+SHIPPED_FIELDS = ("format", "cornet_version", "config", "spacing", "input_size", "step")
+
 
 def interpolate_states(first: dict, second: dict, weight: float) -> dict:
     """``(1 - weight) · first + weight · second`` for each floating-point tensor of two state
@@ -48,7 +50,9 @@ def interpolate_checkpoints(first: str | Path, second: str | Path, weight: float
         if payloads[0].get(field) != payloads[1].get(field):
             raise CheckpointError(f"{first} and {second} differ in {field}: they cannot be blended")
     state = interpolate_states(payloads[0]["model"], payloads[1]["model"], weight)
-    payload = {key: value for key, value in payloads[0].items() if key not in ("optimizer", "scheduler", "rng")}
+    # A shipped detector's fields only: a training checkpoint's optimizer and random states
+    # (cornet.detector.train) belong to its own weights, not to the blend.
+    payload = {key: value for key, value in payloads[0].items() if key in SHIPPED_FIELDS}
     payload["model"] = {k: v.half() if v.is_floating_point() else v for k, v in state.items()}
     payload["interpolated"] = {"first": str(first), "second": str(second), "weight": float(weight)}
     buffer = io.BytesIO()
