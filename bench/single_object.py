@@ -5,6 +5,7 @@
                                   [--seed-min-convex-edges K] [--score-exponent G]
                                   [--separation-exponent E] [--no-mirrored-search] [--no-stop-when-clear]
                                   [--no-reuse-refinements] [--clear-confidence C] [--fast] [--depth]
+                                  [--csv results/single_object.csv]
 
 For each of the T-LESS objects 7, 8, 20, 26, 29 (never seen in training), renders
 ``--scenes`` scenes with that object alone on a textured plane (no clutter, no occlusion,
@@ -14,14 +15,17 @@ share where some returned hypothesis is within 10% (the ranking's ceiling), the 
 the visible corners (a detection whose apex lies within 8 px of a labelled apex) and the
 median control-point error of those detections. With ``--depth``, the scenes' depth images
 (a structured-light camera's, ``cornet.synth.depth_sensor``) go to the search too, and the
-depth stage's seconds per search are printed.
+depth stage's seconds per search are printed. ``--csv`` writes one row per scene (its error,
+corners, seconds), so that two detectors or settings can be compared scene by scene.
 """
 
 from __future__ import annotations
 
 import argparse
+import csv
 import warnings
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 
@@ -88,6 +92,7 @@ def main() -> None:
         "--clear-confidence", type=float, help="PoseSettings.clear_confidence (default: the search's)"
     )
     parser.add_argument("--depth", action="store_true", help="give the search the scenes' depth images (RGB-D)")
+    parser.add_argument("--csv", help="one row per scene: object, seed, error of the best pose, ceiling, corners, s")
     args = parser.parse_args()
     warnings.simplefilter("ignore", MeshWarning)
     detector = Detector(args.checkpoint, score_threshold=args.score_threshold, refiner=args.refiner)
@@ -117,6 +122,7 @@ def main() -> None:
     search_seconds: list[float] = []
     depth_seconds: list[float] = []
     first_only: list[bool] = []
+    rows: list[dict] = []
     for obj_id in OBJECTS:
         found = ceiling = labelled = recalled = 0
         errors: list[float] = []
@@ -144,6 +150,13 @@ def main() -> None:
             hits, hit_errors = corner_recall(positives, result.detections.points)
             labelled, recalled = labelled + len(positives), recalled + hits
             errors += hit_errors
+            rows.append({
+                "obj_id": obj_id, "seed": seed, "error": round(pose_errors[0], 4) if pose_errors else "",
+                "found": int(bool(pose_errors) and pose_errors[0] < 0.1),
+                "ceiling": int(any(e < 0.1 for e in pose_errors)), "corners": len(positives), "detected": hits,
+                "point_error_px": round(float(np.median(hit_errors)), 2) if hit_errors else "",
+                "searches": result.stages[obj_id].searches, "seconds": round(search_seconds[-1], 3),
+            })  # fmt: skip
         n = args.scenes
         median = float(np.median(errors)) if errors else float("nan")
         print(f"{obj_id:>6} {found / n:>6.0%} {ceiling / n:>7.0%} {recalled / max(labelled, 1):>13.0%} {median:>14.1f}")
@@ -157,6 +170,20 @@ def main() -> None:
     print(f"search: {np.median(search_seconds):.2f} s median, {np.percentile(search_seconds, 90):.2f} s p90", end="")
     print(f", {np.mean(first_only):.0%} stopped after the first search", end="")
     print(f"; of it the depth stage {np.median(depth_seconds):.2f} s median" if args.depth else "")
+    if args.csv:
+        write_rows(Path(args.csv), rows)
+        print(f"-> {args.csv}")
+
+
+def write_rows(path: Path, rows: list[dict]) -> None:
+    """``rows`` as a CSV at ``path``, written under a temporary name and renamed."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    partial = path.with_name(path.name + ".partial")
+    with partial.open("w", newline="") as stream:
+        writer = csv.DictWriter(stream, fieldnames=list(rows[0]))
+        writer.writeheader()
+        writer.writerows(rows)
+    partial.replace(path)
 
 
 if __name__ == "__main__":
