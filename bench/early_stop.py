@@ -18,16 +18,15 @@ both kinds of scene is the one to ship.
 from __future__ import annotations
 
 import argparse
-import csv
 import warnings
 from dataclasses import replace
-from pathlib import Path
 
 import numpy as np
 
 from cornet.assets import TLESS_MODELS
 from cornet.detector.infer import Detector
 from cornet.eval.metrics import add_symmetric
+from cornet.io import write_csv
 from cornet.mesh import MeshWarning
 from cornet.pipeline import Target, run_image
 from cornet.pose import PoseSettings
@@ -103,14 +102,7 @@ def main() -> None:
             f"obj {r['obj_id']} conf {r['confidence']:.3f} {'right' if r['right'] else 'wrong'}"
             for r in rows[-len(targets_here):]
         ), flush=True)  # fmt: skip
-    out = Path(args.csv)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    partial = out.with_name(out.name + ".partial")
-    with partial.open("w", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=list(rows[0]))
-        writer.writeheader()
-        writer.writerows(rows)
-    partial.replace(out)
+    out = write_csv(args.csv, rows)
     report(rows, args.precision)
     print(f"-> {out}")
 

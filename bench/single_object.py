@@ -22,10 +22,8 @@ corners, seconds), so that two detectors or settings can be compared scene by sc
 from __future__ import annotations
 
 import argparse
-import csv
 import warnings
 from dataclasses import replace
-from pathlib import Path
 
 import numpy as np
 
@@ -33,6 +31,7 @@ from cornet.assets import TLESS_MODELS
 from cornet.corners import LABEL_ORDERS, PERMUTATIONS
 from cornet.detector.infer import Detector
 from cornet.eval.metrics import add_symmetric
+from cornet.io import write_csv
 from cornet.mesh import MeshWarning
 from cornet.pipeline import Target, run_image
 from cornet.pose import PoseSettings
@@ -171,19 +170,7 @@ def main() -> None:
     print(f", {np.mean(first_only):.0%} stopped after the first search", end="")
     print(f"; of it the depth stage {np.median(depth_seconds):.2f} s median" if args.depth else "")
     if args.csv:
-        write_rows(Path(args.csv), rows)
-        print(f"-> {args.csv}")
-
-
-def write_rows(path: Path, rows: list[dict]) -> None:
-    """``rows`` as a CSV at ``path``, written under a temporary name and renamed."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    partial = path.with_name(path.name + ".partial")
-    with partial.open("w", newline="") as stream:
-        writer = csv.DictWriter(stream, fieldnames=list(rows[0]))
-        writer.writeheader()
-        writer.writerows(rows)
-    partial.replace(path)
+        print(f"-> {write_csv(args.csv, rows)}")
 
 
 if __name__ == "__main__":

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import csv
+import io
 import json
 import os
 import re
@@ -55,6 +57,17 @@ def write_json(path: str | Path, data: object, indent: int | None = 1) -> Path:
     if indent is not None:
         text = _NUMBER_LIST.sub(lambda m: "[" + " ".join(m.group(1).split()) + "]", text)
     return write_bytes(path, text.encode())
+
+
+def write_csv(path: str | Path, rows: list[dict]) -> Path:
+    """Write ``rows`` (dicts with the first row's keys) as a CSV with a header, atomically."""
+    if not rows:
+        raise ValueError(f"{path}: no rows to write")
+    buffer = io.StringIO(newline="")
+    writer = csv.DictWriter(buffer, fieldnames=list(rows[0]))
+    writer.writeheader()
+    writer.writerows(rows)
+    return write_bytes(path, buffer.getvalue().encode())
 
 
 def read_json(path: str | Path, what: str = "JSON file") -> object:
