@@ -2,6 +2,8 @@
 
     python bench/early_stop.py [--scenes 30] [--first-scene 1000] [--clutter-images 5]
                                [--precision 0.95] [--csv results/early_stop.csv] [--checkpoint PT]
+                               [--searches NAME[+FIELD=VALUE],...] [--chain A>B>C] [--clear-confidence C]
+                               [--report CSV [CSV ...]]
 
 The pose search runs its cheap search first (``PoseSettings.searches()``) and stops there
 when the best pose's confidence reaches ``clear_confidence``. This bench runs that first search
@@ -13,11 +15,29 @@ and whether that pose lies within 10% of the diameter of an instance of the obje
 prints, per threshold, the share of searches that would stop and how often a stopping pose is
 right; the least threshold whose stopping poses are right ``--precision`` of the time or more in
 both kinds of scene is the one to ship.
+
+Which searches follow the cheap one, and in what order? ``--searches cheap,cheap-any,cyclic,any``
+runs each named search alone on every image (``cheap``: the first search; ``cheap-any``: its
+budgets under all six relabellings; ``cyclic``, ``any``: the full budgets under the cyclic and
+under all the relabellings, the last two of ``PoseSettings.searches()``) and records each one's
+best pose. A chain of them merges by confidence (``estimate_poses``), so its best pose is the
+most confident of the searches it ran, and it runs the next only while that one is below
+``--clear-confidence``: each chain's found share and seconds follow from the rows without
+running it (the seconds of searches run alone: a chain reuses some of its earlier searches'
+refinements, so it takes a little less). A search changed in its settings is written
+``NAME+FIELD=VALUE`` (``cyclic+image_refine_top=12``, ``any+image_refine.later_passes_top=12``)
+and a chain holding it ``--chain "cheap>cyclic+image_refine_top=12>any"``. ``--report CSV
+[CSV ...]`` prints both tables from earlier runs' rows (those of separate runs may be joined,
+e.g. runs of different scenes in parallel).
+
+    python bench/early_stop.py --searches cheap,cheap-any,cyclic,any --clutter-images 0 \
+        --csv results/search_chain.csv
 """
 
 from __future__ import annotations
 
 import argparse
+import csv
 import warnings
 from dataclasses import replace
 
@@ -37,6 +57,48 @@ from cornet.synth.protocol import SCENE_TARGETS, scene_job, single_object_settin
 OBJECTS = (7, 8, 20, 26, 29)
 CLUTTER_SEED = 7
 THRESHOLDS = np.round(np.arange(0.30, 0.905, 0.025), 3)
+# The chains compared by chain_report: today's PoseSettings.searches() first.
+CHAINS = {
+    "today: cheap, cyclic, any": ("cheap", "cyclic", "any"),
+    "cheap, any": ("cheap", "any"),
+    "cheap, cheap-any, cyclic, any": ("cheap", "cheap-any", "cyclic", "any"),
+    "cheap, cheap-any, any": ("cheap", "cheap-any", "any"),
+    "cheap, cyclic": ("cheap", "cyclic"),
+    "cheap, cheap-any": ("cheap", "cheap-any"),
+}
+
+
+def named_searches(settings: PoseSettings) -> dict[str, PoseSettings]:
+    """The searches a chain may hold, each to be run alone: ``PoseSettings.searches()``'s
+    (the cheap one, then for a cyclic detector the full cyclic and the full mirrored one) and
+    the cheap one under all six relabellings."""
+    chain = [replace(s, max_results=settings.max_results) for s in settings.searches()]
+    named = {"cheap": chain[0], "cheap-any": replace(chain[0], label_orders="any")}
+    if len(chain) == 3:
+        named.update(cyclic=chain[1], any=chain[2])
+    return named
+
+
+def search_of(spec: str, named: dict[str, PoseSettings]) -> PoseSettings:
+    """The search a ``--searches`` entry names: a name of ``named``, then any number of
+    ``+FIELD=VALUE`` of PoseSettings or ``+image_refine.FIELD=VALUE`` (e.g.
+    ``cyclic+image_refine_top=12``: the full cyclic search refining 12 poses against the image)."""
+    name, *overrides = spec.split("+")
+    if name not in named:
+        raise SystemExit(f"--searches: {name} is not among this detector's {', '.join(named)}")
+    search = named[name]
+    for override in overrides:
+        field_name, _, value = override.partition("=")
+        owner, _, inner = field_name.partition(".")
+        holder = getattr(search, owner) if inner else search
+        key = inner or owner
+        current = getattr(holder, key, "")
+        if not value or not isinstance(current, int | float | None):
+            raise SystemExit(f"--searches {spec}: {override!r} is not FIELD=NUMBER of a numeric setting")
+        number = float(value) if isinstance(current, float) or "." in value else int(value)
+        changed = replace(holder, **{key: number})
+        search = replace(search, **{owner: changed}) if inner else changed
+    return search
 
 
 def _error(pose, instances, points, symmetries, diameter: float) -> float:
@@ -50,7 +112,7 @@ def _scenes(args):
         for seed in range(args.first_scene, args.first_scene + args.scenes):
             job = SynthJob(single_object_settings(obj_id), images=1, seed=seed)
             yield "single", f"obj {obj_id} seed {seed}", job, 0, 0, (obj_id,)
-    for scene_id, targets in SCENE_TARGETS.items():
+    for scene_id, targets in SCENE_TARGETS.items() if args.clutter_images else ():
         job = scene_job(scene_id, args.clutter_images, CLUTTER_SEED)
         for im_id in range(args.clutter_images):
             yield "clutter", f"scene {scene_id} image {im_id}", job, scene_id, im_id, targets
@@ -64,13 +126,29 @@ def main() -> None:
     parser.add_argument("--precision", type=float, default=0.95, help="share of stopping poses right (default: 0.95)")
     parser.add_argument("--csv", default="results/early_stop.csv", help="one row per search (default: %(default)s)")
     parser.add_argument("--checkpoint", help="detector checkpoint (default: the shipped one)")
+    parser.add_argument("--searches", default="cheap", help="searches run alone, comma-separated: cheap, cheap-any, "
+                        "cyclic, any, each with +FIELD=VALUE changes (default: cheap)")  # fmt: skip
+    parser.add_argument("--chain", action="append", default=[], metavar="A>B>C",
+                        help="a chain of --searches entries to report beside today's (repeatable)")  # fmt: skip
+    parser.add_argument("--clear-confidence", type=float, help="the chains' threshold (default: the search's)")
+    parser.add_argument("--report", nargs="+", metavar="CSV", help="the tables of earlier runs' rows; runs nothing")
     args = parser.parse_args()
+    clear = args.clear_confidence if args.clear_confidence is not None else PoseSettings().clear_confidence
+    if args.report:
+        rows = [row for path in args.report for row in read_rows(path)]
+        report(rows, args.precision)
+        chain_report(rows, clear, args.chain)
+        return
     warnings.simplefilter("ignore", MeshWarning)
     detector = Detector(args.checkpoint)
     settings = PoseSettings.for_detector(detector)
-    first = replace(settings.searches()[0], max_results=settings.max_results)
-    print(f"the first search: {first.max_refined} clusters refined, {first.max_scored} scored, "
-          f"{first.image_refine_top} refined against the image, {first.label_orders} orders")  # fmt: skip
+    named = named_searches(settings)
+    names = args.searches.split(",")
+    available = {spec: search_of(spec, named) for spec in names}
+    first = named["cheap"]
+    if "cheap" in names:
+        print(f"the first search: {first.max_refined} clusters refined, {first.max_scored} scored, "
+              f"{first.image_refine_top} refined against the image, {first.label_orders} orders")  # fmt: skip
     rows = []
     symmetries: dict[int, tuple] = {}
     job_made, maker = None, None
@@ -79,37 +157,64 @@ def main() -> None:
             job_made, maker = job, SceneMaker(job, TLESS_MODELS)
         scene = maker.make(scene_id, im_id)
         targets_here = [Target(o, maker.models[o], maker.corners[o]) for o in targets]
-        result = run_image(scene.rgb, scene.spec.camera, targets_here, detector, settings=first)
-        for target in targets_here:
-            model = target.model
-            if target.obj_id not in symmetries:
-                symmetries[target.obj_id] = (model.sample_points(1000, seed=0), find_symmetries(model).discrete)
-            points, discrete = symmetries[target.obj_id]
-            instances = [o.pose for o in scene.spec.objects if o.obj_id == target.obj_id]
-            poses = result.poses[target.obj_id]
-            best = poses[0] if poses else None
-            error = _error(best.pose, instances, points, discrete, model.diameter) if best else float("inf")
-            rows.append({
-                "kind": kind, "scene": label, "obj_id": target.obj_id, "instances": len(instances),
-                "confidence": round(best.confidence, 5) if best else 0.0,
-                "score": round(best.score, 5) if best else 0.0,
-                "separation": round(best.separation, 5) if best else 0.0,
-                "inliers": best.inliers if best else 0,
-                "error": round(error, 5), "right": error < 0.1,
-                "seconds": round(result.pose_seconds[target.obj_id], 3),
-            })  # fmt: skip
+        detections = detector.detect(scene.rgb)
+        for name in names:
+            result = run_image(scene.rgb, scene.spec.camera, targets_here, detections=detections,
+                               settings=available[name])  # fmt: skip
+            for target in targets_here:
+                model = target.model
+                if target.obj_id not in symmetries:
+                    symmetries[target.obj_id] = (model.sample_points(1000, seed=0), find_symmetries(model).discrete)
+                points, discrete = symmetries[target.obj_id]
+                instances = [o.pose for o in scene.spec.objects if o.obj_id == target.obj_id]
+                poses = result.poses[target.obj_id]
+                best = poses[0] if poses else None
+                error = _error(best.pose, instances, points, discrete, model.diameter) if best else float("inf")
+                rows.append({
+                    "kind": kind, "scene": label, "obj_id": target.obj_id, "search": name,
+                    "instances": len(instances),
+                    "confidence": round(best.confidence, 5) if best else 0.0,
+                    "score": round(best.score, 5) if best else 0.0,
+                    "separation": round(best.separation, 5) if best else 0.0,
+                    "inliers": best.inliers if best else 0,
+                    "error": round(error, 5), "right": error < 0.1,
+                    "seconds": round(result.pose_seconds[target.obj_id], 3),
+                })  # fmt: skip
+        here = rows[-len(targets_here) * len(names):]
         print(f"{len(rows):4d} searches; {label}: " + ", ".join(
-            f"obj {r['obj_id']} conf {r['confidence']:.3f} {'right' if r['right'] else 'wrong'}"
-            for r in rows[-len(targets_here):]
+            f"obj {r['obj_id']} {r['search']} conf {r['confidence']:.3f} {'right' if r['right'] else 'wrong'}"
+            for r in here
         ), flush=True)  # fmt: skip
     out = write_csv(args.csv, rows)
     report(rows, args.precision)
+    chain_report(rows, clear, args.chain)
     print(f"-> {out}")
+
+
+def read_rows(path: str) -> list[dict]:
+    """The rows of a CSV this bench wrote, with their numbers and flags parsed (a CSV of an
+    earlier version, without a search column, holds the first search's rows)."""
+    try:
+        with open(path, newline="") as file:
+            rows = list(csv.DictReader(file))
+    except OSError as error:
+        raise SystemExit(f"{path}: cannot read ({error.strerror})") from None
+    needed = {"kind", "scene", "obj_id", "confidence", "right", "seconds"}
+    if not rows or not needed <= set(rows[0]):
+        raise SystemExit(f"{path}: not rows of bench/early_stop.py (needs the columns {', '.join(sorted(needed))})")
+    for row in rows:
+        row.setdefault("search", "cheap")
+        row["confidence"], row["seconds"] = float(row["confidence"]), float(row["seconds"])
+        row["right"] = row["right"] == "True"
+    return rows
 
 
 def report(rows: list[dict], precision: float) -> float | None:
     """Prints stop share and precision per threshold for each kind of scene; returns the least
     threshold whose stopping poses are right ``precision`` of the time or more in every kind."""
+    rows = [r for r in rows if r.get("search", "cheap") == "cheap"]
+    if not rows:
+        return None
     kinds = sorted({r["kind"] for r in rows})
     print(f"{'threshold':>9} " + " ".join(f"{k + ' stop':>13} {k + ' right':>13}" for k in kinds))
     holds = []
@@ -133,6 +238,46 @@ def report(rows: list[dict], precision: float) -> float | None:
     print("the first search's best pose right: " + ", ".join(f"{k} {v:.1%}" for k, v in found.items()))
     print(f"least threshold right {precision:.0%} of the time in every kind: {chosen}")
     return chosen
+
+
+def chain_outcome(searches: dict[str, dict], chain: tuple[str, ...], clear: float) -> tuple[bool, float, int]:
+    """Whether the chain's best pose is right, its seconds and how many searches it ran, from
+    each search's row of one target in one image: the searches run in turn while the most
+    confident pose so far is below ``clear``, and the most confident one is the answer."""
+    confidence, right, seconds = -1.0, False, 0.0
+    for count, name in enumerate(chain, 1):
+        row = searches[name]
+        seconds += row["seconds"]
+        if row["confidence"] > confidence:
+            confidence, right = row["confidence"], row["right"]
+        if confidence >= clear:
+            return right, seconds, count
+    return right, seconds, len(chain)
+
+
+def chain_report(rows: list[dict], clear: float, extra: list[str] = ()) -> None:
+    """Found share and seconds of every chain in CHAINS and ``extra`` ("A>B>C") whose searches
+    the rows hold, per kind."""
+    groups: dict[tuple, dict[str, dict]] = {}
+    for r in rows:
+        groups.setdefault((r["kind"], r["scene"], r["obj_id"]), {})[r.get("search", "cheap")] = r
+    names = set.intersection(*(set(g) for g in groups.values())) if groups else set()
+    for label in extra:
+        if missing := [name for name in label.split(">") if name not in names]:
+            print(f"--chain {label}: every image's rows lack {', '.join(missing)} (run it with --searches)")
+    chains = CHAINS | {label.replace(">", ", "): tuple(label.split(">")) for label in extra}
+    chains = {label: chain for label, chain in chains.items() if set(chain) <= names}
+    if len(chains) < 1 or names == {"cheap"}:
+        return
+    print(f"chains of searches, each next one run while the best confidence is below {clear}:")
+    width = max(len(label) for label in chains)
+    print(f"{'chain':<{width}} {'kind':<8} {'found':>6} {'s median':>8} {'s p90':>6} {'s mean':>6} {'searches':>8}")
+    for label, chain in chains.items():
+        for kind in sorted({k for k, _, _ in groups}):
+            outcomes = [chain_outcome(g, chain, clear) for (k, _, _), g in groups.items() if k == kind]
+            right, seconds, count = (np.array(v, float) for v in zip(*outcomes, strict=True))
+            print(f"{label:<{width}} {kind:<8} {right.mean():>6.1%} {np.median(seconds):>8.2f} "
+                  f"{np.percentile(seconds, 90):>6.2f} {seconds.mean():>6.2f} {count.mean():>8.2f}")  # fmt: skip
 
 
 if __name__ == "__main__":

@@ -4,7 +4,8 @@
                                   [--score-threshold 0.3] [--label-orders cyclic|any]
                                   [--seed-min-convex-edges K] [--score-exponent G]
                                   [--separation-exponent E] [--no-mirrored-search] [--no-stop-when-clear]
-                                  [--no-reuse-refinements] [--clear-confidence C] [--fast] [--depth]
+                                  [--no-reuse-refinements] [--clear-confidence C] [--later-passes-top N]
+                                  [--fast] [--depth]
                                   [--csv results/single_object.csv]
 
 For each of the T-LESS objects 7, 8, 20, 26, 29 (never seen in training), renders
@@ -90,6 +91,10 @@ def main() -> None:
     parser.add_argument(
         "--clear-confidence", type=float, help="PoseSettings.clear_confidence (default: the search's)"
     )
+    parser.add_argument(
+        "--later-passes-top", type=int,
+        help="ImageRefineSettings.later_passes_top (0: every pose through every pass; default: the search's)",
+    )  # fmt: skip
     parser.add_argument("--depth", action="store_true", help="give the search the scenes' depth images (RGB-D)")
     parser.add_argument("--csv", help="one row per scene: object, seed, error of the best pose, ceiling, corners, s")
     args = parser.parse_args()
@@ -112,6 +117,9 @@ def main() -> None:
         settings = replace(settings, clear_confidence=args.clear_confidence)
     if args.reuse_refinements is not None:
         settings = replace(settings, reuse_refinements=args.reuse_refinements)
+    if args.later_passes_top is not None:
+        top = args.later_passes_top or None
+        settings = replace(settings, image_refine=replace(settings.image_refine, later_passes_top=top))
     mirrored = ", and the mirrored ones in a second search" if settings.mirrored_search else ""
     clear = "; stops after its first search where that one's pose is clear" if settings.stop_when_clear else ""
     print(f"pose search tries the {settings.label_orders} orders{mirrored}{clear}")

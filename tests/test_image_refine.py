@@ -11,6 +11,7 @@ from cornet.corners import PERMUTATIONS, extract_corners
 from cornet.errors import CornetError
 from cornet.eval.metrics import add_symmetric
 from cornet.geometry import Camera, Pose, axis_angle_to_matrix, project, random_rotation
+from cornet.pose import image_refine
 from cornet.pose.image_refine import (
     CornerEvidence,
     ImageRefineSettings,
@@ -25,6 +26,7 @@ from cornet.pose.image_refine import (
     view_change,
 )
 from cornet.pose.ransac import refine_poses
+from cornet.pose.refinement_memo import RefinementMemo
 from cornet.pose.score import image_gradients, score_poses
 from cornet.pose.simulate import facing_corners, noisy_detections
 from cornet.render import RenderObject, TexturedPlane, get_renderer
@@ -240,6 +242,44 @@ def test_a_pose_one_pass_leaves_short_of_the_edges_is_brought_home_by_the_second
     assert _error(model, one_pass, pose) > 0.1
     assert ImageRefineSettings().passes == 2
     assert _error(model, refine_to_image(model, start, gradient, CAMERA, image=image), pose) < 0.03
+
+
+def test_later_passes_go_on_only_from_the_poses_whose_first_pass_scored_best(tless_models, monkeypatch):
+    # The start of the test above beside two far-off ones: with later_passes_top=1 the second
+    # pass refines the one whose first pass scored best, and still brings it home.
+    model = tless_models[7]
+    rng = np.random.default_rng(7)
+    pose, image = _scene(model, rng)
+    starts = [_perturbed(pose, rng, 15.0, 0.1, model.diameter)]
+    starts += [_perturbed(pose, rng, 40.0, 0.3, model.diameter) for _ in range(2)]
+    gradient = image_gradients(image)
+    scores, _, _ = score_poses(model, starts, image, CAMERA, gradients=gradient)
+    refined_counts = []
+    refine = image_refine.refine_poses_by_pass
+
+    def counted(model, poses, *args, **kwargs):
+        refined_counts.append(len(poses))
+        return refine(model, poses, *args, **kwargs)
+
+    monkeypatch.setattr(image_refine, "refine_poses_by_pass", counted)
+    settings = ImageRefineSettings(later_passes_top=1)
+    kept, *_ = refine_where_better(model, starts, scores, image, gradient, CAMERA, settings)
+    assert refined_counts == [3, 1]
+    assert _error(model, kept[0], pose) < 0.03
+
+    # An earlier search refined the near start through both passes: that refinement serves as
+    # it is, only the two others get a first pass, and none a second.
+    refined_counts.clear()
+    memo = RefinementMemo(settings.merge_within)
+    refine_where_better(model, starts[:1], scores[:1], image, gradient, CAMERA, settings, memo=memo)
+    again, *_ = refine_where_better(model, starts, scores, image, gradient, CAMERA, settings, memo=memo)
+    assert refined_counts == [1, 2]
+    assert _error(model, again[0], pose) < 0.03
+
+
+def test_later_passes_from_fewer_than_one_pose_are_refused():
+    with pytest.raises(CornetError, match="later_passes_top must be 1 or more"):
+        ImageRefineSettings(later_passes_top=0)
 
 
 def test_refinement_passes_below_one_are_refused():

@@ -36,7 +36,7 @@ from __future__ import annotations
 
 import functools
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import cv2
 import numpy as np
@@ -98,10 +98,17 @@ class ImageRefineSettings:
     # matches that the truth explains less well. The depth restarts stay the corners' to
     # refuse: depth is what edges hardly fix.
     image_overrules_corners_by: float | None = 0.2
+    # The passes after the first go on only from this many poses, those whose first pass
+    # scored best (None: every pose through every pass; refine_where_better alone). 12 of the
+    # full searches' 36 saved 8-9% of the time and lost a scene in 60 (pose_settings.md).
+    later_passes_top: int | None = None
 
     def __post_init__(self) -> None:
         if self.passes < 1:
             raise CornetError(f"ImageRefineSettings.passes must be 1 or more, got {self.passes}")
+        if self.later_passes_top is not None and self.later_passes_top < 1:
+            raise CornetError(f"ImageRefineSettings.later_passes_top must be 1 or more (or None), "
+                              f"got {self.later_passes_top}")  # fmt: skip
         margin = self.image_overrules_corners_by
         if margin is not None and not 0 <= margin < np.inf:  # NaN too
             raise CornetError(
@@ -759,8 +766,9 @@ def refine_where_better(
     where it does not contradict the detected corners it was found from, ``evidence``
     (:func:`consistent_with_corners`), unless it beats the pose's score by more than
     ``settings.image_overrules_corners_by``. The results are where each pass of the rounds ended
-    (``settings.passes``): the best-scoring one that the corners allow is kept, since a later
-    pass may pull a pose onto the truth a little further than rough corners agree to.
+    (``settings.passes``; the passes after the first only for the ``settings.later_passes_top``
+    poses whose first pass scored best): the best-scoring one that the corners allow is kept,
+    since a later pass may pull a pose onto the truth a little further than rough corners agree to.
 
     ``model`` is refined against the image in full detail (a simplified mesh's outline is
     off by its cell size, a bias the refinement would follow); ``scoring_model`` (default:
@@ -772,8 +780,8 @@ def refine_where_better(
         (N, h, w) and windows of the refined poses as scored (``cornet.pose.score.score_poses``;
         those of the replaced poses are the kept poses' own).
     """
-    refinements = refined_ends(model, poses, gradient, camera, settings, image, crop, orientation, scoring_model,
-                               memo)  # fmt: skip
+    refinements = _refined_halving(model, poses, gradient, camera, settings, image, crop, orientation, scoring_model,
+                                   memo)  # fmt: skip
     scores = np.asarray(scores, dtype=float)
     chosen, chosen_scores = list(poses), scores.copy()
     replaced = np.zeros(len(poses), bool)
@@ -790,6 +798,49 @@ def refine_where_better(
     windows = ScoreWindows([r.windows.cameras[p] for r, p in kept], np.array([r.windows.scale[p] for r, p in kept]),
                            np.array([r.windows.origin[p] for r, p in kept]))  # fmt: skip
     return chosen, chosen_scores, replaced, masks, windows
+
+
+def _refined_halving(
+    model: CadModel,
+    poses: list[Pose],
+    gradient: np.ndarray,
+    camera: Camera,
+    settings: ImageRefineSettings,
+    image: np.ndarray,
+    crop: tuple[int, int],
+    orientation: bool,
+    scoring_model: CadModel | None,
+    memo: RefinementMemo | None,
+) -> list[Refinement]:
+    """:func:`refined_ends`, the passes after the first going on only from the
+    ``settings.later_passes_top`` poses whose first pass scored best (the others' refinements
+    hold their first pass's end alone). Refinements through every pass in ``memo`` serve as
+    they are, and those made through every pass here are remembered as such."""
+    top = settings.later_passes_top
+    if top is None or settings.passes == 1 or len(poses) <= top:
+        return refined_ends(model, poses, gradient, camera, settings, image, crop, orientation, scoring_model, memo)
+    key = (settings, crop, orientation)  # refined_ends' key for refinements through every pass
+    known = [None if memo is None else memo.find(key, pose) for pose in poses]
+    fresh = [k for k, refinement in enumerate(known) if refinement is None]
+    first = refined_ends(model, [poses[k] for k in fresh], gradient, camera, replace(settings, passes=1), image, crop,
+                         orientation, scoring_model, memo)  # fmt: skip
+    for k, refinement in zip(fresh, first, strict=True):
+        known[k] = refinement
+    best_first = np.argsort([-refinement.scores[0] for refinement in known], kind="stable")[:top]
+    going_on = [k for k in best_first if len(known[k].ends) < settings.passes]
+    rest_of_passes = replace(settings, passes=settings.passes - 1)
+    later = refined_ends(model, [known[k].ends[0] for k in going_on], gradient, camera, rest_of_passes, image, crop,
+                         orientation, scoring_model, memo)  # fmt: skip
+    for k, rest in zip(going_on, later, strict=True):
+        one = known[k]
+        windows = ScoreWindows(one.windows.cameras + rest.windows.cameras,
+                               np.concatenate([one.windows.scale, rest.windows.scale]),
+                               np.concatenate([one.windows.origin, rest.windows.origin]))  # fmt: skip
+        known[k] = Refinement(one.ends + rest.ends, np.concatenate([one.scores, rest.scores]),
+                              np.concatenate([one.masks, rest.masks]), windows)  # fmt: skip
+        if memo is not None:
+            memo.add(key, poses[k], known[k])
+    return known
 
 
 def refined_ends(
