@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from conftest import cylinder
 
-from cornet.corners import PERMUTATIONS, extract_corners
+from cornet.corners import LABEL_ORDERS, extract_corners
 from cornet.errors import CornetError
 from cornet.eval.metrics import add_symmetric
 from cornet.geometry import Camera, GeometryError, Pose, axis_angle_to_matrix, project, random_rotation, rotation_angle
@@ -27,6 +27,7 @@ from cornet.pose.ransac import (
     Hypotheses,
     Matches,
     MatchRule,
+    _best_per_pair,
     cluster_poses,
     match_detections,
     point_weights,
@@ -538,7 +539,10 @@ def test_the_search_weighs_detections_by_their_scores_only_where_told_and_checks
         PoseSettings(score_exponent=-1.0)
 
 
-def test_matching_finds_for_every_pose_and_detection_the_best_corner_a_full_comparison_finds(tless_models):
+@pytest.mark.parametrize("label_orders", ["cyclic", "any"])
+def test_matching_finds_for_every_pose_and_detection_the_best_corner_a_full_comparison_finds(
+    tless_models, label_orders
+):
     model = tless_models[26]
     corners = extract_corners(model)
     rng = np.random.default_rng(8)
@@ -548,9 +552,10 @@ def test_matching_finds_for_every_pose_and_detection_the_best_corner_a_full_comp
                             np.zeros(3, int), np.zeros(3, int))  # fmt: skip
     model_points = corners.control_points(SPACING)
     rules = [MatchRule(0.3, 3.0), MatchRule(0.4, 3.0, 0.5)]
-    found = match_detections(hypotheses, model_points, corners.outward, detected, CAMERA, rules)
+    found = match_detections(hypotheses, model_points, corners.outward, detected, CAMERA, rules,
+                             LABEL_ORDERS[label_orders])  # fmt: skip
     size = np.maximum(np.linalg.norm(detected[:, 1:] - detected[:, :1], axis=2).mean(axis=1), 1.0)
-    orders = np.stack(PERMUTATIONS)
+    orders = np.stack(LABEL_ORDERS[label_orders])
     for h, pose in enumerate(poses):
         facing = facing_corners(corners, pose, cosine=0.0)
         projected = project(model_points[facing], pose, CAMERA)  # (F, 7, 2)
@@ -564,6 +569,19 @@ def test_matching_finds_for_every_pose_and_detection_the_best_corner_a_full_comp
                 assert np.isclose(matches.error[h, d], error.min(), rtol=1e-5)
                 if np.isfinite(error.min()):
                     assert matches.corner[h, d] == facing[np.argmin(error)]
+                    # The relabelling found is one under which that corner's arms lie nearest.
+                    arm_sums = distances[np.argmin(error), :, 1:].sum(axis=1)
+                    assert np.isclose(arm_sums[matches.sigma[h, d]], arm_sums.min(), rtol=1e-5)
+
+
+def test_the_best_pair_of_each_pose_and_detection_is_its_least_error_and_the_first_of_equal_ones():
+    h = np.array([0, 0, 0, 1, 1, 0, 2])
+    d = np.array([4, 1, 4, 4, 4, 4, 0])
+    error = np.array([0.3, 0.2, 0.1, 0.5, 0.5, 0.1, 0.7])
+    ho, do, chosen = _best_per_pair(h, d, error, count=5)
+    assert ho.tolist() == [0, 0, 1, 2] and do.tolist() == [1, 4, 4, 0]
+    assert chosen.tolist() == [1, 2, 3, 6]  # (0, 4): pairs 2 and 5 tie at 0.1, the first wins
+    assert all(len(a) == 0 for a in _best_per_pair(h[:0], d[:0], error[:0], count=5))
 
 
 def test_batched_refinement_converges_every_pose_and_ignores_points_of_weight_zero():

@@ -238,34 +238,46 @@ def _match_chunk(R, t, model_points, facing, relabelled, size, camera, rules, ou
     first[1:] = (h[1:] != h[:-1]) | (c[1:] != c[:-1])
     group = np.cumsum(first) - 1
     projected, points = project_posed(R[h[first]], t[h[first]], model_points[c[first]], K)  # (U, 7, 2), (U, 7, 3)
-    projected, valid = projected[group], np.all(points[..., 2] > 1.0, axis=1)[group]  # (P, 7, 2), (P,)
     # float32 from here: a pixel's ten-thousandth is far below any tolerance, and half the bytes.
-    offsets = np.take(relabelled, d, axis=0)  # (P, O, 7, 2); take: a row copy, not fancy indexing's
-    offsets -= projected.astype(np.float32)[:, None]
-    point_distances = np.sqrt(offsets[..., 0] ** 2 + offsets[..., 1] ** 2)  # (P, O, 7)
-    apex_distance = point_distances[:, 0, 0]  # the apex is the same under all of them
-    rows = np.arange(len(h))
+    projected, valid = projected.astype(np.float32)[group], np.all(points[..., 2] > 1.0, axis=1)[group]
+    # Every relabelling keeps the apex: its distance is computed once, and the best relabelling,
+    # the one whose six arm points lie nearest in sum, is the same for every rule.
+    apex_offset = relabelled[d, 0, 0] - projected[:, 0]  # (P, 2)
+    apex_distance = np.sqrt(apex_offset[:, 0] ** 2 + apex_offset[:, 1] ** 2)  # (P,)
+    arms = np.ascontiguousarray(relabelled[:, :, 1:])  # (D, O, 6, 2)
+    offsets = np.take(arms, d, axis=0)  # (P, O, 6, 2); take: a row copy, not fancy indexing's
+    offsets -= projected[:, None, 1:]
+    arm_sum = np.sqrt(offsets[..., 0] ** 2 + offsets[..., 1] ** 2).sum(axis=2)  # (P, O)
+    sigma = np.argmin(arm_sum, axis=1)
+    arm_sum = arm_sum[np.arange(len(h)), sigma]
     for rule, out in zip(rules, outputs, strict=True):
         if rule.arm_factor is None:
-            distances = point_distances @ point_weights(rule.apex_weight)  # (P, O)
-            sigma = np.argmin(distances, axis=1)
-            best = distances[rows, sigma]
+            weights = point_weights(rule.apex_weight)
+            best = weights[0] * apex_distance + weights[1] * arm_sum
         else:
-            arms = point_distances[..., 1:].mean(axis=2)  # (P, O)
-            sigma = np.argmin(arms, axis=1)
-            best = np.maximum(apex_distance, rule.arm_factor * arms[rows, sigma])
+            best = np.maximum(apex_distance, rule.arm_factor / 6 * arm_sum)
         within = np.flatnonzero(valid & (apex_distance < rule.reach * size[d]))
         relative = best[within] / size[d[within]]
-        # The best pair per (hypothesis, detection): sort by error, the first occurrence wins.
-        pair = h[within] * len(size) + d[within]
-        order = np.lexsort((relative, pair))
-        pair, relative = pair[order], relative[order]
-        first = np.ones(len(pair), bool)
-        first[1:] = pair[1:] != pair[:-1]
-        ho, do = np.divmod(pair[first], len(size))
-        out.error[ho, do] = relative[first]
-        out.corner[ho, do] = c[within[order[first]]]
-        out.sigma[ho, do] = sigma[within[order[first]]]
+        ho, do, chosen = _best_per_pair(h[within], d[within], relative, len(size))
+        out.error[ho, do] = relative[chosen]
+        out.corner[ho, do] = c[within[chosen]]
+        out.sigma[ho, do] = sigma[within[chosen]]
+
+
+def _best_per_pair(h: np.ndarray, d: np.ndarray, error: np.ndarray, count: int) -> tuple:
+    """(h, d, k): for each (hypothesis h, detection d) among the (P,) pairs, the pair k of least
+    ``error``, the first of equal ones; ``count`` detections. One stable sort of integer keys,
+    which come in runs of one hypothesis, where a sort by (key, error) sorts the floats too."""
+    key = h.astype(np.int64) * count + d
+    order = np.argsort(key, kind="stable")
+    key, error = key[order], error[order]
+    starts = np.r_[True, key[1:] != key[:-1]] if len(key) else np.zeros(0, bool)
+    group = np.cumsum(starts) - 1
+    least = np.minimum.reduceat(error, np.flatnonzero(starts)) if len(key) else error
+    at_least = np.flatnonzero(error == least[group])
+    first = at_least[np.r_[True, group[at_least[1:]] != group[at_least[:-1]]]] if len(at_least) else at_least
+    ho, do = np.divmod(key[first], count)
+    return ho, do, order[first]
 
 
 def _close_pairs(
@@ -276,7 +288,7 @@ def _close_pairs(
 
     A grid of cells as large as the largest radius, over the detections' extent (with a
     margin of one cell): a projected apex is compared only with the detections of its own and
-    the 8 neighbouring cells, each cell's detections a run of the detections sorted by cell.
+    the 8 neighbouring cells, which each cell lists once (a run of a table sorted by cell).
     """
     cell = float(radius.max())
     origin = apexes.min(axis=0) - cell
@@ -284,23 +296,22 @@ def _close_pairs(
     stride = rows + 2  # cells are numbered column × stride + row, the margin included
     dx = np.floor((apexes[:, 0] - origin[0]) / cell).astype(int) + 1
     dy = np.floor((apexes[:, 1] - origin[1]) / cell).astype(int) + 1
-    detection_cell = dx * stride + dy
-    by_cell = np.argsort(detection_cell, kind="stable")
-    in_cell = np.bincount(detection_cell, minlength=(columns + 2) * stride)
-    first_in_cell = np.cumsum(in_cell) - in_cell
+    around = np.array([a * stride + b for a in (-1, 0, 1) for b in (-1, 0, 1)])
+    near_cells = ((dx * stride + dy)[:, None] + around[None]).ravel()  # (D × 9,): the cells each detection is near
+    by_cell = np.argsort(near_cells, kind="stable")
+    near_detections = by_cell // 9  # the detections near each cell, cell after cell
+    near_count = np.bincount(near_cells, minlength=(columns + 2) * stride)
+    near_first = np.cumsum(near_count) - near_count
 
     px = np.floor((u - origin[0]) / cell)
     py = np.floor((v - origin[1]) / cell)
     inside = usable & (px >= 0) & (px < columns) & (py >= 0) & (py < rows)
     hs, cs = np.nonzero(inside)
     home = (px[hs, cs].astype(int) + 1) * stride + py[hs, cs].astype(int) + 1
-    around = np.array([a * stride + b for a in (-1, 0, 1) for b in (-1, 0, 1)])
-    neighbour_cells = (home[:, None] + around[None]).ravel()  # (N × 9,)
-    counts = in_cell[neighbour_cells]
-    owner = np.repeat(np.arange(len(counts)), counts)  # the (apex, neighbour cell) of each pair
-    rank = np.arange(len(owner)) - (np.cumsum(counts) - counts)[owner]
-    d = by_cell[first_in_cell[neighbour_cells[owner]] + rank]
-    point = owner // 9
+    counts = near_count[home]
+    point = np.repeat(np.arange(len(home)), counts)  # the projected apex of each pair
+    rank = np.arange(len(point)) - (np.cumsum(counts) - counts)[point]
+    d = near_detections[near_first[home][point] + rank]
     apex_u, apex_v = u[hs, cs], v[hs, cs]
     near = (apex_u[point] - apexes[:, 0][d]) ** 2 + (apex_v[point] - apexes[:, 1][d]) ** 2 < (radius**2)[d]
     point, d = point[near], d[near]
