@@ -7,6 +7,7 @@
                                   [--no-reuse-refinements] [--clear-confidence C] [--later-passes-top N]
                                   [--fast] [--depth]
                                   [--csv results/single_object.csv]
+    python bench/single_object.py --compare BEFORE.csv AFTER.csv
 
 For each of the T-LESS objects 7, 8, 20, 26, 29 (never seen in training), renders
 ``--scenes`` scenes with that object alone on a textured plane (no clutter, no occlusion,
@@ -17,16 +18,22 @@ the visible corners (a detection whose apex lies within 8 px of a labelled apex)
 median control-point error of those detections. With ``--depth``, the scenes' depth images
 (a structured-light camera's, ``cornet.synth.depth_sensor``) go to the search too, and the
 depth stage's seconds per search are printed. ``--csv`` writes one row per scene (its error,
-corners, seconds), so that two detectors or settings can be compared scene by scene.
+corners, seconds), so that two detectors or settings can be compared scene by scene:
+``--compare`` reads two such files and prints, on the scenes both hold, each one's found per
+object, the scenes one finds and the other does not, and an exact sign test on those. A change
+of the detector moves a tenth of the scenes either way, so a difference of a few scenes in 240
+is no evidence (the test says how much is).
 """
 
 from __future__ import annotations
 
 import argparse
+import csv
 import warnings
 from dataclasses import replace
 
 import numpy as np
+from scipy.stats import binomtest
 
 from cornet.assets import TLESS_MODELS
 from cornet.corners import LABEL_ORDERS, PERMUTATIONS
@@ -56,6 +63,41 @@ def corner_recall(labelled: np.ndarray, detected: np.ndarray) -> tuple[int, list
         if distance[nearest] < APEX_RADIUS_PX:
             errors.append(min(np.linalg.norm(detected[nearest][p] - truth, axis=1).mean() for p in PERMUTATIONS))
     return len(errors), errors
+
+
+def read_scene_rows(path: str) -> dict[tuple[int, int], bool]:
+    """(obj_id, seed) → found, from a ``--csv`` of this bench."""
+    try:
+        with open(path, newline="") as file:
+            rows = list(csv.DictReader(file))
+    except OSError as error:
+        raise SystemExit(f"error: {path}: cannot read ({error.strerror})") from None
+    if not rows or not {"obj_id", "seed", "found"} <= set(rows[0]):
+        raise SystemExit(f"error: {path}: not rows of bench/single_object.py --csv (needs obj_id, seed, found)")
+    return {(int(r["obj_id"]), int(r["seed"])): r["found"] == "1" for r in rows}
+
+
+def compare(before: dict[tuple[int, int], bool], after: dict[tuple[int, int], bool]) -> str:
+    """The report of ``--compare``: found per object on the common scenes, the scenes found by
+    one alone, and the two-sided exact sign test's p on those (the chance of a split at least
+    as uneven between two equally good versions)."""
+    scenes = sorted(set(before) & set(after))
+    if not scenes:
+        raise SystemExit("error: the two files hold no scene in common")
+    objects = sorted({obj for obj, _ in scenes})
+    lines = [f"{'':>8} " + " ".join(f"{obj:>5}" for obj in objects) + f" {'all':>9}"]
+    for name, rows in (("before", before), ("after", after)):
+        per_object = [sum(rows[s] for s in scenes if s[0] == obj) for obj in objects]
+        found = sum(rows[s] for s in scenes)
+        lines.append(f"{name:>8} " + " ".join(f"{n:>5}" for n in per_object) + f" {found:>4}/{len(scenes)}")
+    gained = [s for s in scenes if after[s] and not before[s]]
+    lost = [s for s in scenes if before[s] and not after[s]]
+    for name, which in (("found after alone", gained), ("found before alone", lost)):
+        lines.append(f"{name}: {len(which)}" + (": " + ", ".join(f"{o}/{k}" for o, k in which) if which else ""))
+    if gained or lost:
+        p = binomtest(len(gained), len(gained) + len(lost)).pvalue
+        lines.append(f"sign test on the {len(gained) + len(lost)} scenes that differ: p = {p:.2f}")
+    return "\n".join(lines)
 
 
 def main() -> None:
@@ -97,7 +139,13 @@ def main() -> None:
     )  # fmt: skip
     parser.add_argument("--depth", action="store_true", help="give the search the scenes' depth images (RGB-D)")
     parser.add_argument("--csv", help="one row per scene: object, seed, error of the best pose, ceiling, corners, s")
+    parser.add_argument(
+        "--compare", nargs=2, metavar=("BEFORE", "AFTER"), help="compare two --csv files scene by scene (no search)"
+    )
     args = parser.parse_args()
+    if args.compare:
+        print(compare(*(read_scene_rows(path) for path in args.compare)))
+        return
     warnings.simplefilter("ignore", MeshWarning)
     detector = Detector(args.checkpoint, score_threshold=args.score_threshold, refiner=args.refiner)
     settings = replace(PoseSettings.for_detector(detector), label_orders=args.label_orders or detector.label_orders)
