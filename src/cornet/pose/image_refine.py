@@ -800,6 +800,16 @@ def refine_where_better(
     return chosen, chosen_scores, replaced, masks, windows
 
 
+def _remembered(
+    memo: RefinementMemo | None, poses: list[Pose], settings: ImageRefineSettings, crop: tuple[int, int],
+    orientation: bool,
+) -> tuple[tuple, list[Refinement | None]]:
+    """The memo's key of refinements made with these settings and scored so, and the one it
+    holds for each of ``poses`` (None where it holds none, or there is no memo)."""
+    key = (settings, crop, orientation)
+    return key, [None if memo is None else memo.find(key, pose) for pose in poses]
+
+
 def _refined_halving(
     model: CadModel,
     poses: list[Pose],
@@ -819,8 +829,7 @@ def _refined_halving(
     top = settings.later_passes_top
     if top is None or settings.passes == 1 or len(poses) <= top:
         return refined_ends(model, poses, gradient, camera, settings, image, crop, orientation, scoring_model, memo)
-    key = (settings, crop, orientation)  # refined_ends' key for refinements through every pass
-    known = [None if memo is None else memo.find(key, pose) for pose in poses]
+    key, known = _remembered(memo, poses, settings, crop, orientation)  # refinements through every pass
     fresh = [k for k, refinement in enumerate(known) if refinement is None]
     first = refined_ends(model, [poses[k] for k in fresh], gradient, camera, replace(settings, passes=1), image, crop,
                          orientation, scoring_model, memo)  # fmt: skip
@@ -858,8 +867,7 @@ def refined_ends(
     """Each of ``poses`` (N) refined against the image (``refine_poses_by_pass``, all at once)
     and the ends of its passes scored (``scoring_model``, ``crop``, ``orientation``); taken from
     ``memo`` where it holds a refinement of a start within reach, and remembered there."""
-    key = (settings, crop, orientation)
-    known = [None if memo is None else memo.find(key, pose) for pose in poses]
+    key, known = _remembered(memo, poses, settings, crop, orientation)
     fresh = [k for k, refinement in enumerate(known) if refinement is None]
     if fresh:
         ends = refine_poses_by_pass(model, [poses[k] for k in fresh], gradient, camera, settings, image)  # (P, F)
