@@ -193,12 +193,15 @@ def match_detections(
     if H == 0 or D == 0:
         return outputs
     size = np.maximum(np.linalg.norm(detected[:, 1:] - detected[:, :1], axis=2).mean(axis=1), 1.0)
-    relabelled = detected[:, np.stack(orders)].astype(np.float32)  # (D, O, 7, 2)
+    # float32: a pixel's ten-thousandth is far below any tolerance, and half the bytes. Every
+    # relabelling keeps the apex, so the apexes once and the six arm points under each.
+    apexes = detected[:, 0].astype(np.float32)  # (D, 2)
+    arms = np.ascontiguousarray(detected[:, np.stack(orders)[:, 1:]], dtype=np.float32)  # (D, O, 6, 2)
 
     def match(rows: slice) -> None:  # each chunk writes its own rows of the outputs
         chunk = [Matches(m.error[rows], m.corner[rows], m.sigma[rows]) for m in outputs]
         _match_chunk(
-            hypotheses.R[rows], hypotheses.t[rows], model_points, facing, relabelled, size, camera, rules, chunk
+            hypotheses.R[rows], hypotheses.t[rows], model_points, facing, apexes, arms, size, camera, rules, chunk
         )  # fmt: skip
 
     threads = get_threads()
@@ -216,9 +219,9 @@ def point_weights(apex_weight: float) -> np.ndarray:
     return weights / weights.sum()
 
 
-def _match_chunk(R, t, model_points, facing, relabelled, size, camera, rules, outputs) -> None:
+def _match_chunk(R, t, model_points, facing, apexes, arms, size, camera, rules, outputs) -> None:
     """:func:`match_detections` for a slice of hypotheses, written into views of its outputs;
-    ``relabelled`` (D, O, 7, 2): each detection under each relabelling."""
+    ``apexes`` (D, 2) of the detections, their ``arms`` (D, O, 6, 2) under each relabelling."""
     K = camera.K
     # Apexes first (float32, squared distances): most (hypothesis, corner) pairs are far
     # from every detection and never reach the 7-point comparison.
@@ -230,7 +233,7 @@ def _match_chunk(R, t, model_points, facing, relabelled, size, camera, rules, ou
     if facing is not None:
         outward = np.matmul(R, facing.T).transpose(0, 2, 1).astype(np.float32)
         usable &= np.sum(outward * -apex_cam, axis=2) > 0
-    h, c, d = _close_pairs(u, v, usable, relabelled[:, 0, 0], max(rule.reach for rule in rules) * size)
+    h, c, d = _close_pairs(u, v, usable, apexes, max(rule.reach for rule in rules) * size)
     if len(h) == 0:
         return
     # Pairs come grouped by projected apex, and one is near several detections: project each once.
@@ -238,13 +241,11 @@ def _match_chunk(R, t, model_points, facing, relabelled, size, camera, rules, ou
     first[1:] = (h[1:] != h[:-1]) | (c[1:] != c[:-1])
     group = np.cumsum(first) - 1
     projected, points = project_posed(R[h[first]], t[h[first]], model_points[c[first]], K)  # (U, 7, 2), (U, 7, 3)
-    # float32 from here: a pixel's ten-thousandth is far below any tolerance, and half the bytes.
     projected, valid = projected.astype(np.float32)[group], np.all(points[..., 2] > 1.0, axis=1)[group]
-    # Every relabelling keeps the apex: its distance is computed once, and the best relabelling,
-    # the one whose six arm points lie nearest in sum, is the same for every rule.
-    apex_offset = relabelled[d, 0, 0] - projected[:, 0]  # (P, 2)
+    # The apex's distance once; the best relabelling, whose six arm points lie nearest in sum,
+    # is the same for every rule.
+    apex_offset = apexes[d] - projected[:, 0]  # (P, 2)
     apex_distance = np.sqrt(apex_offset[:, 0] ** 2 + apex_offset[:, 1] ** 2)  # (P,)
-    arms = np.ascontiguousarray(relabelled[:, :, 1:])  # (D, O, 6, 2)
     offsets = np.take(arms, d, axis=0)  # (P, O, 6, 2); take: a row copy, not fancy indexing's
     offsets -= projected[:, None, 1:]
     arm_sum = np.sqrt(offsets[..., 0] ** 2 + offsets[..., 1] ** 2).sum(axis=2)  # (P, O)
@@ -269,13 +270,14 @@ def _best_per_pair(h: np.ndarray, d: np.ndarray, error: np.ndarray, count: int) 
     ``error``, the first of equal ones; ``count`` detections. One stable sort of integer keys,
     which come in runs of one hypothesis, where a sort by (key, error) sorts the floats too."""
     key = h.astype(np.int64) * count + d
+    if len(key) == 0:
+        return key, key, key
     order = np.argsort(key, kind="stable")
     key, error = key[order], error[order]
-    starts = np.r_[True, key[1:] != key[:-1]] if len(key) else np.zeros(0, bool)
+    starts = np.r_[True, key[1:] != key[:-1]]
     group = np.cumsum(starts) - 1
-    least = np.minimum.reduceat(error, np.flatnonzero(starts)) if len(key) else error
-    at_least = np.flatnonzero(error == least[group])
-    first = at_least[np.r_[True, group[at_least[1:]] != group[at_least[:-1]]]] if len(at_least) else at_least
+    at_least = np.flatnonzero(error == np.minimum.reduceat(error, np.flatnonzero(starts))[group])
+    first = at_least[np.r_[True, group[at_least[1:]] != group[at_least[:-1]]]]  # each group's first
     ho, do = np.divmod(key[first], count)
     return ho, do, order[first]
 
