@@ -37,7 +37,6 @@ e.g. runs of different scenes in parallel).
 from __future__ import annotations
 
 import argparse
-import csv
 import warnings
 from dataclasses import replace
 
@@ -46,7 +45,7 @@ import numpy as np
 from cornet.assets import TLESS_MODELS
 from cornet.detector.infer import Detector
 from cornet.eval.metrics import add_symmetric
-from cornet.io import write_csv
+from cornet.io import InputError, read_csv, write_csv
 from cornet.mesh import MeshWarning
 from cornet.pipeline import Target, run_image
 from cornet.pose import PoseSettings
@@ -194,14 +193,11 @@ def main() -> None:
 def read_rows(path: str) -> list[dict]:
     """The rows of a CSV this bench wrote, with their numbers and flags parsed (a CSV of an
     earlier version, without a search column, holds the first search's rows)."""
-    try:
-        with open(path, newline="") as file:
-            rows = list(csv.DictReader(file))
-    except OSError as error:
-        raise SystemExit(f"{path}: cannot read ({error.strerror})") from None
     needed = {"kind", "scene", "obj_id", "confidence", "right", "seconds"}
-    if not rows or not needed <= set(rows[0]):
-        raise SystemExit(f"{path}: not rows of bench/early_stop.py (needs the columns {', '.join(sorted(needed))})")
+    try:
+        rows = read_csv(path, needed, "rows of bench/early_stop.py")
+    except InputError as error:
+        raise SystemExit(f"error: {error}") from None
     for row in rows:
         row.setdefault("search", "cheap")
         row["confidence"], row["seconds"] = float(row["confidence"]), float(row["seconds"])

@@ -28,7 +28,6 @@ is no evidence (the test says how much is).
 from __future__ import annotations
 
 import argparse
-import csv
 import warnings
 from dataclasses import replace
 
@@ -39,7 +38,7 @@ from cornet.assets import TLESS_MODELS
 from cornet.corners import LABEL_ORDERS, PERMUTATIONS
 from cornet.detector.infer import Detector
 from cornet.eval.metrics import add_symmetric
-from cornet.io import write_csv
+from cornet.io import InputError, read_csv, write_csv
 from cornet.mesh import MeshWarning
 from cornet.pipeline import Target, run_image
 from cornet.pose import PoseSettings
@@ -68,12 +67,9 @@ def corner_recall(labelled: np.ndarray, detected: np.ndarray) -> tuple[int, list
 def read_scene_rows(path: str) -> dict[tuple[int, int], bool]:
     """(obj_id, seed) → found, from a ``--csv`` of this bench."""
     try:
-        with open(path, newline="") as file:
-            rows = list(csv.DictReader(file))
-    except OSError as error:
-        raise SystemExit(f"error: {path}: cannot read ({error.strerror})") from None
-    if not rows or not {"obj_id", "seed", "found"} <= set(rows[0]):
-        raise SystemExit(f"error: {path}: not rows of bench/single_object.py --csv (needs obj_id, seed, found)")
+        rows = read_csv(path, {"obj_id", "seed", "found"}, "rows of bench/single_object.py --csv")
+    except InputError as error:
+        raise SystemExit(f"error: {error}") from None
     return {(int(r["obj_id"]), int(r["seed"])): r["found"] == "1" for r in rows}
 
 

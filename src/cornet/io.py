@@ -70,6 +70,19 @@ def write_csv(path: str | Path, rows: list[dict]) -> Path:
     return write_bytes(path, buffer.getvalue().encode())
 
 
+def read_csv(path: str | Path, columns: set[str], what: str) -> list[dict]:
+    """The rows of a CSV with a header as dicts of strings, refused (naming the file) where it is
+    missing, empty, or lacks any of ``columns``; ``what`` says whose rows it should hold."""
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(f"{path}: no such file ({what})")
+    with open(path, newline="") as file:
+        rows = list(csv.DictReader(file))
+    if not rows or not columns <= set(rows[0]):
+        raise InputError(f"{path}: not {what} (needs the columns {', '.join(sorted(columns))})")
+    return rows
+
+
 def read_json(path: str | Path, what: str = "JSON file") -> object:
     path = Path(path)
     if not path.is_file():
