@@ -3,11 +3,13 @@
     python bench/early_stop.py [--scenes 30] [--first-scene 1000] [--clutter-images 5]
                                [--precision 0.95] [--csv results/early_stop.csv] [--checkpoint PT]
                                [--searches NAME[+FIELD=VALUE],...] [--chain A>B>C] [--clear-confidence C]
+                               [--clear-min-inliers N]
                                [--report CSV [CSV ...]]
 
 The pose search runs its cheap search first (``PoseSettings.searches()``) and stops there
-when the best pose's confidence reaches ``clear_confidence``. This bench runs that first search
-alone on validation scenes that no other bench uses: ``--scenes`` single-object scenes of each
+when the best pose's confidence reaches ``clear_confidence`` and its inliers
+``clear_min_inliers`` (``--clear-min-inliers``: the least the tables count as clear). This bench
+runs that first search alone on validation scenes that no other bench uses: ``--scenes`` single-object scenes of each
 unseen object (7, 8, 20, 26, 29; seeds from ``--first-scene``, after those of
 bench/single_object.py) and ``--clutter-images`` images of each scene of the rendered protocol
 (scene seed 7, not its 2019 or 2020). For each search it records the best pose's confidence
@@ -21,8 +23,8 @@ runs each named search alone on every image (``cheap``: the first search; ``chea
 budgets under all six relabellings; ``cyclic``, ``any``: the full budgets under the cyclic and
 under all the relabellings, the last two of ``PoseSettings.searches()``) and records each one's
 best pose. A chain of them merges by confidence (``estimate_poses``), so its best pose is the
-most confident of the searches it ran, and it runs the next only while that one is below
-``--clear-confidence``: each chain's found share and seconds follow from the rows without
+most confident of the searches it ran, and it runs the next only while that one is not clear
+(``--clear-confidence``, ``--clear-min-inliers``): each chain's found share and seconds follow from the rows without
 running it (the seconds of searches run alone: a chain reuses some of its earlier searches'
 refinements, so it takes a little less). A search changed in its settings is written
 ``NAME+FIELD=VALUE`` (``cyclic+image_refine_top=12``, ``any+image_refine.later_passes_top=12``)
@@ -48,7 +50,7 @@ from cornet.eval.metrics import add_symmetric
 from cornet.io import InputError, read_csv, write_csv
 from cornet.mesh import MeshWarning
 from cornet.pipeline import Target, run_image
-from cornet.pose import PoseSettings
+from cornet.pose import PoseSettings, is_clear
 from cornet.symmetry import find_symmetries
 from cornet.synth.dataset import SceneMaker, SynthJob
 from cornet.synth.protocol import SCENE_TARGETS, scene_job, single_object_settings
@@ -130,12 +132,17 @@ def main() -> None:
     parser.add_argument("--chain", action="append", default=[], metavar="A>B>C",
                         help="a chain of --searches entries to report beside today's (repeatable)")  # fmt: skip
     parser.add_argument("--clear-confidence", type=float, help="the chains' threshold (default: the search's)")
+    parser.add_argument("--clear-min-inliers", type=int, help="a clear pose's least inliers (default: the search's)")
     parser.add_argument("--report", nargs="+", metavar="CSV", help="the tables of earlier runs' rows; runs nothing")
     args = parser.parse_args()
-    clear = args.clear_confidence if args.clear_confidence is not None else PoseSettings().clear_confidence
+    clear = PoseSettings()
+    if args.clear_confidence is not None:
+        clear = replace(clear, clear_confidence=args.clear_confidence)
+    if args.clear_min_inliers is not None:
+        clear = replace(clear, clear_min_inliers=args.clear_min_inliers)
     if args.report:
         rows = [row for path in args.report for row in read_rows(path)]
-        report(rows, args.precision)
+        report(rows, args.precision, clear.clear_min_inliers)
         chain_report(rows, clear, args.chain)
         return
     warnings.simplefilter("ignore", MeshWarning)
@@ -185,7 +192,7 @@ def main() -> None:
             for r in here
         ), flush=True)  # fmt: skip
     out = write_csv(args.csv, rows)
-    report(rows, args.precision)
+    report(rows, args.precision, clear.clear_min_inliers)
     chain_report(rows, clear, args.chain)
     print(f"-> {out}")
 
@@ -193,7 +200,7 @@ def main() -> None:
 def read_rows(path: str) -> list[dict]:
     """The rows of a CSV this bench wrote, with their numbers and flags parsed (a CSV of an
     earlier version, without a search column, holds the first search's rows)."""
-    needed = {"kind", "scene", "obj_id", "confidence", "right", "seconds"}
+    needed = {"kind", "scene", "obj_id", "confidence", "inliers", "right", "seconds"}
     try:
         rows = read_csv(path, needed, "rows of bench/early_stop.py")
     except InputError as error:
@@ -201,24 +208,27 @@ def read_rows(path: str) -> list[dict]:
     for row in rows:
         row.setdefault("search", "cheap")
         row["confidence"], row["seconds"] = float(row["confidence"]), float(row["seconds"])
+        row["inliers"] = int(row["inliers"])
         row["right"] = row["right"] == "True"
     return rows
 
 
-def report(rows: list[dict], precision: float) -> float | None:
-    """Prints stop share and precision per threshold for each kind of scene; returns the least
-    threshold whose stopping poses are right ``precision`` of the time or more in every kind."""
+def report(rows: list[dict], precision: float, min_inliers: int = 0) -> float | None:
+    """Prints stop share and precision per threshold of the confidence (poses of at least
+    ``min_inliers`` inliers) for each kind of scene; returns the least threshold whose stopping
+    poses are right ``precision`` of the time or more in every kind."""
     rows = [r for r in rows if r.get("search", "cheap") == "cheap"]
     if not rows:
         return None
     kinds = sorted({r["kind"] for r in rows})
+    print(f"stopping: confidence at least the threshold and {min_inliers} inliers or more")
     print(f"{'threshold':>9} " + " ".join(f"{k + ' stop':>13} {k + ' right':>13}" for k in kinds))
     holds = []
     for threshold in THRESHOLDS:
         cells, held = [], True
         for kind in kinds:
             of_kind = [r for r in rows if r["kind"] == kind]
-            stopping = [r for r in of_kind if r["confidence"] >= threshold]
+            stopping = [r for r in of_kind if r["confidence"] >= threshold and r["inliers"] >= min_inliers]
             right = sum(r["right"] for r in stopping) / len(stopping) if stopping else float("nan")
             held &= not stopping or right >= precision
             cells.append(f"{len(stopping) / len(of_kind):>13.0%} {right:>13.1%}")
@@ -236,22 +246,25 @@ def report(rows: list[dict], precision: float) -> float | None:
     return chosen
 
 
-def chain_outcome(searches: dict[str, dict], chain: tuple[str, ...], clear: float) -> tuple[bool, float, int]:
+def chain_outcome(
+    searches: dict[str, dict], chain: tuple[str, ...], clear: PoseSettings
+) -> tuple[bool, float, int]:
     """Whether the chain's best pose is right, its seconds and how many searches it ran, from
     each search's row of one target in one image: the searches run in turn while the most
-    confident pose so far is below ``clear``, and the most confident one is the answer."""
-    confidence, right, seconds = -1.0, False, 0.0
+    confident pose so far is not clear (``is_clear`` by ``clear``'s thresholds), and the most
+    confident one is the answer."""
+    confidence, inliers, right, seconds = -1.0, 0, False, 0.0
     for count, name in enumerate(chain, 1):
         row = searches[name]
         seconds += row["seconds"]
         if row["confidence"] > confidence:
-            confidence, right = row["confidence"], row["right"]
-        if confidence >= clear:
+            confidence, inliers, right = row["confidence"], row["inliers"], row["right"]
+        if is_clear(confidence, inliers, clear):
             return right, seconds, count
     return right, seconds, len(chain)
 
 
-def chain_report(rows: list[dict], clear: float, extra: list[str] = ()) -> None:
+def chain_report(rows: list[dict], clear: PoseSettings, extra: list[str] = ()) -> None:
     """Found share and seconds of every chain in CHAINS and ``extra`` ("A>B>C") whose searches
     the rows hold, per kind."""
     groups: dict[tuple, dict[str, dict]] = {}
@@ -265,7 +278,8 @@ def chain_report(rows: list[dict], clear: float, extra: list[str] = ()) -> None:
     chains = {label: chain for label, chain in chains.items() if set(chain) <= names}
     if len(chains) < 1 or names == {"cheap"}:
         return
-    print(f"chains of searches, each next one run while the best confidence is below {clear}:")
+    print(f"chains of searches, each next one run while the best pose is not clear (confidence below "
+          f"{clear.clear_confidence} or fewer than {clear.clear_min_inliers} inliers):")  # fmt: skip
     width = max(len(label) for label in chains)
     print(f"{'chain':<{width}} {'kind':<8} {'found':>6} {'s median':>8} {'s p90':>6} {'s mean':>6} {'searches':>8}")
     for label, chain in chains.items():

@@ -4,7 +4,8 @@
                                   [--score-threshold 0.3] [--label-orders cyclic|any]
                                   [--seed-min-convex-edges K] [--score-exponent G]
                                   [--separation-exponent E] [--no-mirrored-search] [--no-stop-when-clear]
-                                  [--no-reuse-refinements] [--clear-confidence C] [--later-passes-top N]
+                                  [--no-reuse-refinements] [--clear-confidence C] [--clear-min-inliers N]
+                                  [--later-passes-top N]
                                   [--fast] [--depth]
                                   [--csv results/single_object.csv]
     python bench/single_object.py --compare BEFORE.csv AFTER.csv
@@ -130,6 +131,9 @@ def main() -> None:
         "--clear-confidence", type=float, help="PoseSettings.clear_confidence (default: the search's)"
     )
     parser.add_argument(
+        "--clear-min-inliers", type=int, help="PoseSettings.clear_min_inliers (default: the search's)"
+    )
+    parser.add_argument(
         "--later-passes-top", type=int,
         help="ImageRefineSettings.later_passes_top (0: every pose through every pass; default: the search's)",
     )  # fmt: skip
@@ -159,6 +163,8 @@ def main() -> None:
         settings = replace(settings, stop_when_clear=args.stop_when_clear)
     if args.clear_confidence is not None:
         settings = replace(settings, clear_confidence=args.clear_confidence)
+    if args.clear_min_inliers is not None:
+        settings = replace(settings, clear_min_inliers=args.clear_min_inliers)
     if args.reuse_refinements is not None:
         settings = replace(settings, reuse_refinements=args.reuse_refinements)
     if args.later_passes_top is not None:

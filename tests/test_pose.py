@@ -208,6 +208,7 @@ def test_the_search_stops_after_its_cheap_first_search_where_that_ones_pose_is_c
     for name, settings in {
         "clear": PoseSettings(),
         "never clear": PoseSettings(clear_confidence=1.01),  # a confidence is at most 1
+        "too few inliers": PoseSettings(clear_min_inliers=9),  # 8 corners are detected
         "every search": PoseSettings(stop_when_clear=False),
     }.items():
         times = StageTimes()
@@ -217,7 +218,9 @@ def test_the_search_stops_after_its_cheap_first_search_where_that_ones_pose_is_c
     best, times = runs["clear"]
     assert best.confidence >= PoseSettings().clear_confidence
     assert (times.searches, times.stop) == (1, "clear")
-    assert (runs["never clear"][1].searches, runs["never clear"][1].stop) == (3, None)
+    assert best.inliers >= PoseSettings().clear_min_inliers
+    for unclear in ("never clear", "too few inliers"):
+        assert (runs[unclear][1].searches, runs[unclear][1].stop) == (3, None), unclear
     assert (runs["every search"][1].searches, runs["every search"][1].stop) == (2, None)
     assert times.total < runs["every search"][1].total
 

@@ -760,7 +760,8 @@ def _add_estimate(sub) -> None:
         "--stop-when-clear",
         action=argparse.BooleanOptionalAction,
         help="run the search of --fast's budgets first and stop where its best pose is clear (confidence at least "
-        "PoseSettings.clear_confidence, right 95%% of the time or more on validation scenes: bench/early_stop.py); "
+        "PoseSettings.clear_confidence and clear_min_inliers inliers, right 95%% of the time or more on validation "
+        "scenes: bench/early_stop.py); "
         "--no-stop-when-clear runs every search (default: on, PoseSettings.stop_when_clear)",
     )
     p.add_argument(

@@ -40,11 +40,11 @@ relabellings (``label_orders`` "any"), and the two searches' results are ranked 
 and suppressed as in step 7: each reaches poses the other misses.
 
 With ``stop_when_clear``, a search of ``fast()``'s budgets runs before them, and each search
-after the first runs only while the best pose so far is not clear (its confidence below
-``clear_confidence``); a later search takes the refinements against the image that an earlier
-one made from the same starts, and the cyclic search the cheap one's hypotheses and refined
-clusters (``reuse_refinements``, ``cornet.pose.refinement_memo``). Past
-``time_budget`` seconds the work still to come is left out (``StageTimes.stop``).
+after the first runs only while the best pose so far is not clear (``is_clear``: its
+confidence below ``clear_confidence`` or fewer than ``clear_min_inliers`` inliers); a later
+search takes the refinements against the image that an earlier one made from the same starts,
+and the cyclic search the cheap one's hypotheses and refined clusters (``reuse_refinements``,
+``cornet.pose.refinement_memo``). Past ``time_budget`` seconds the work still to come is left out (``StageTimes.stop``).
 """
 
 from __future__ import annotations
@@ -77,8 +77,10 @@ from cornet.pose.score import image_gradients, masks_in_image, score_poses, scor
 from cornet.pose.separation import separations
 from cornet.threads import run_beside, thread_map
 
-# The least confidence of a clear pose (PoseSettings.clear_confidence; bench/early_stop.py).
+# The least confidence and inliers of a clear pose (PoseSettings.clear_confidence,
+# clear_min_inliers; bench/early_stop.py).
 CLEAR_CONFIDENCE = 0.5
+CLEAR_MIN_INLIERS = 4
 
 
 @dataclass(frozen=True)
@@ -147,11 +149,13 @@ class PoseSettings:
     # others still count as inliers. Leaving the poorly read ones out gained nothing.
     seed_min_convex_edges: int = 0
     # Run a search of fast()'s budgets first and stop where its best pose is clear: its
-    # confidence at least clear_confidence, a threshold that bench/early_stop.py chose on
-    # validation scenes where such a pose was right 95% of the time or more (with these
-    # exponents: without the separation, confidences run higher).
+    # confidence at least clear_confidence and its inliers at least clear_min_inliers, the
+    # least that bench/early_stop.py found right 95% of the time or more on validation scenes
+    # (with these exponents: without the separation, confidences run higher). A pose of one
+    # to three inliers can look clear on a part with few corners and be wrong.
     stop_when_clear: bool = True
     clear_confidence: float = CLEAR_CONFIDENCE
+    clear_min_inliers: int = CLEAR_MIN_INLIERS
     # A later search of the image takes the refinements against it that an earlier one made
     # from the same start, and the hypotheses and refined clusters of one that differed in its
     # budgets alone (cornet.pose.refinement_memo), instead of making them again.
@@ -439,6 +443,12 @@ def seed_corners(corners: Corners, min_convex_edges: int) -> np.ndarray:
     return seeds if len(seeds) else np.arange(len(corners))
 
 
+def is_clear(confidence: float, inliers: int, settings: PoseSettings) -> bool:
+    """Whether a pose of this confidence and number of inliers ends the search after its cheap
+    first one (``PoseSettings.stop_when_clear``)."""
+    return confidence >= settings.clear_confidence and inliers >= settings.clear_min_inliers
+
+
 def estimate_poses(
     model: CadModel,
     corners: Corners,
@@ -486,7 +496,8 @@ def estimate_poses(
     for index, search in enumerate(chain):
         if index and times.stop == "time budget":  # the search before was cut short
             break
-        if index and settings.stop_when_clear and results and results[0].confidence >= settings.clear_confidence:
+        best = results[0] if results else None
+        if index and settings.stop_when_clear and best and is_clear(best.confidence, best.inliers, settings):
             times.stop = "clear"
             break
         if index and deadline.passed():
