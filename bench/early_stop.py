@@ -8,15 +8,16 @@
 
 The pose search runs its cheap search first (``PoseSettings.searches()``) and stops there
 when the best pose's confidence reaches ``clear_confidence`` and its inliers
-``clear_min_inliers`` (``--clear-min-inliers``: the least the tables count as clear). This bench
-runs that first search alone on validation scenes that no other bench uses: ``--scenes`` single-object scenes of each
-unseen object (7, 8, 20, 26, 29; seeds from ``--first-scene``, after those of
-bench/single_object.py) and ``--clutter-images`` images of each scene of the rendered protocol
-(scene seed 7, not its 2019 or 2020). For each search it records the best pose's confidence
-and whether that pose lies within 10% of the diameter of an instance of the object (ADD-S), and
-prints, per threshold, the share of searches that would stop and how often a stopping pose is
-right; the least threshold whose stopping poses are right ``--precision`` of the time or more in
-both kinds of scene is the one to ship.
+``clear_min_inliers`` (``--clear-min-inliers``: the least the tables count as clear). This
+bench runs that first search alone on validation scenes that no other bench uses:
+``--scenes`` single-object scenes of each unseen object (7, 8, 20, 26, 29; seeds from
+``--first-scene``, after those of bench/single_object.py) and ``--clutter-images`` images of
+each scene of the rendered protocol (scene seed 7, not its 2019 or 2020). For each search it
+records the best pose's confidence and inliers and whether that pose lies within 10% of the
+diameter of an instance of the object (ADD-S), and prints, per threshold, the share of
+searches that would stop and how often a stopping pose is right; the least threshold whose
+stopping poses are right ``--precision`` of the time or more in both kinds of scene is the one
+to ship.
 
 Which searches follow the cheap one, and in what order? ``--searches cheap,cheap-any,cyclic,any``
 runs each named search alone on every image (``cheap``: the first search; ``cheap-any``: its
@@ -24,8 +25,8 @@ budgets under all six relabellings; ``cyclic``, ``any``: the full budgets under 
 under all the relabellings, the last two of ``PoseSettings.searches()``) and records each one's
 best pose. A chain of them merges by confidence (``estimate_poses``), so its best pose is the
 most confident of the searches it ran, and it runs the next only while that one is not clear
-(``--clear-confidence``, ``--clear-min-inliers``): each chain's found share and seconds follow from the rows without
-running it (the seconds of searches run alone: a chain reuses some of its earlier searches'
+(``--clear-confidence``, ``--clear-min-inliers``): each chain's found share and seconds follow
+from the rows without running it (the seconds of searches run alone: a chain reuses some of its earlier searches'
 refinements, so it takes a little less). A search changed in its settings is written
 ``NAME+FIELD=VALUE`` (``cyclic+image_refine_top=12``, ``any+image_refine.later_passes_top=12``)
 and a chain holding it ``--chain "cheap>cyclic+image_refine_top=12>any"``. ``--report CSV
