@@ -10,7 +10,7 @@ from conftest import cylinder
 
 from cornet.corners import LABEL_ORDERS, extract_corners
 from cornet.errors import CornetError
-from cornet.eval.metrics import add_symmetric
+from cornet.eval.metrics import add_symmetric, mask_iou
 from cornet.geometry import Camera, GeometryError, Pose, axis_angle_to_matrix, project, random_rotation, rotation_angle
 from cornet.parts import pocket_block
 from cornet.pose import PoseSettings, estimate_poses
@@ -20,6 +20,7 @@ from cornet.pose.estimate import (
     _instance_members,
     _merge_searches,
     _one_per_instance,
+    _SilhouetteOverlaps,
     seed_corners,
 )
 from cornet.pose.image_refine import ImageRefineSettings, apex_cost
@@ -624,6 +625,18 @@ def test_between_poses_of_one_instance_that_the_image_ranks_alike_the_corners_de
     # ranked apart by more than the image's uncertainty, or without the corners: the ranking
     assert _one_per_instance(np.array([0.77, 0.70, 0.6]), masks, settings, corner_cost.__getitem__) == [0, 2]
     assert _one_per_instance(np.array([0.77, 0.75, 0.6]), masks, settings, None) == [0, 2]
+
+
+def test_the_suppressions_overlaps_are_mask_iou_to_the_bit_empty_masks_included():
+    rng = np.random.default_rng(0)
+    masks = rng.random((6, 37, 45)) < rng.random((6, 1, 1))  # sizes not a multiple of 8
+    masks[4] = False  # empty: IoU 0 with itself too
+    masks[5] = masks[0]
+    overlaps = _SilhouetteOverlaps(masks)
+    for a in range(6):
+        for b in range(6):
+            assert overlaps(a, b) == mask_iou(masks[a], masks[b]), (a, b)
+    assert overlaps(0, 5) == 1.0 and overlaps(4, 4) == 0.0
 
 
 def test_the_restarts_of_an_instance_take_its_best_distinct_poses_and_none_of_another_instance():

@@ -57,7 +57,6 @@ import numpy as np
 
 from cornet.corners import LABEL_ORDERS, Corners
 from cornet.errors import CornetError
-from cornet.eval.metrics import mask_iou
 from cornet.geometry import Camera, Pose, poses_near
 from cornet.mesh import CadModel
 from cornet.pose.depth_refine import DepthSettings, window_agreements
@@ -386,6 +385,28 @@ def _distinct_best(poses: list[Pose], ranking: np.ndarray, count: int, angle_deg
     return np.array(chosen, int)
 
 
+class _SilhouetteOverlaps:
+    """The IoU of two of ``masks`` (N, h, w) bool, from each mask's bits packed once, on its
+    first use: the same values as ``cornet.eval.metrics.mask_iou`` at a fifth of its time a
+    pair (a search's suppressions compare some ten thousand pairs)."""
+
+    def __init__(self, masks: np.ndarray) -> None:
+        self._masks = masks
+        self._packed: dict[int, tuple[np.ndarray, int]] = {}
+
+    def _bits(self, k: int) -> tuple[np.ndarray, int]:
+        if k not in self._packed:
+            bits = np.packbits(self._masks[k].reshape(-1))
+            self._packed[k] = (bits, int(np.bitwise_count(bits).sum()))
+        return self._packed[k]
+
+    def __call__(self, a: int, b: int) -> float:
+        (bits_a, area_a), (bits_b, area_b) = self._bits(a), self._bits(b)
+        both = int(np.bitwise_count(bits_a & bits_b).sum())
+        union = area_a + area_b - both
+        return both / union if union else 0.0
+
+
 def _one_per_instance(
     ranking: np.ndarray, masks: np.ndarray, settings: PoseSettings, corner_cost: Callable[[int], float] | None
 ) -> list[int]:
@@ -394,8 +415,10 @@ def _one_per_instance(
     ``corner_cost`` (pose index → cost) is given, each instance's pose is the one of least
     cost among its poses ranked within ``settings.tie_margin`` of its best (asked only of
     the poses of a tie)."""
+    iou = _SilhouetteOverlaps(masks)
+
     def overlap(a: int, b: int) -> bool:
-        return mask_iou(masks[a], masks[b]) > settings.nms_iou
+        return iou(a, b) > settings.nms_iou
 
     order = [int(k) for k in np.argsort(-ranking, kind="stable")]
     chosen: list[int] = []
@@ -426,10 +449,11 @@ def _instance_members(
     in all."""
     group = [k]
     reach = (settings.cluster_angle_deg, settings.cluster_distance * diameter)
+    iou = _SilhouetteOverlaps(masks)
     for j in np.argsort(-ranking, kind="stable"):
         if len(group) >= settings.depth_restart_per_instance:
             break
-        if j == k or mask_iou(masks[j], masks[k]) <= settings.nms_iou:
+        if j == k or iou(int(j), k) <= settings.nms_iou:
             continue
         if not any(poses_near(poses[j], poses[c], *reach) for c in group):
             group.append(int(j))
