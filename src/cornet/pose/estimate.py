@@ -44,7 +44,8 @@ after the first runs only while the best pose so far is not clear (``is_clear``:
 confidence below ``clear_confidence`` or fewer than ``clear_min_inliers`` inliers); a later
 search takes the refinements against the image that an earlier one made from the same starts,
 and the cyclic search the cheap one's hypotheses and refined clusters (``reuse_refinements``,
-``cornet.pose.refinement_memo``). Past ``time_budget`` seconds the work still to come is left out (``StageTimes.stop``).
+``cornet.pose.refinement_memo``). Past ``time_budget`` seconds the work still to come is left
+out (``StageTimes.stop``).
 """
 
 from __future__ import annotations
