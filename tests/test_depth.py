@@ -10,12 +10,15 @@ import cv2
 import numpy as np
 import pytest
 
+from cornet.corners import extract_corners
 from cornet.depth import backproject, read_depth
 from cornet.geometry import Camera, Pose, axis_angle_to_matrix, random_rotation
 from cornet.io import InputError
 from cornet.pose.depth_refine import DepthSettings, align_to_depth, rank_with_depth
 from cornet.pose.depth_score import depth_agreement
-from cornet.pose.estimate import PoseHypothesis, PoseSettings
+from cornet.pose.estimate import PoseHypothesis, PoseSettings, StageTimes, estimate_poses
+from cornet.pose.score import score_windows
+from cornet.pose.scored_alignment import align_scored
 from cornet.render import RenderObject, TexturedPlane, get_renderer
 from cornet.synth.depth_sensor import axial_noise_mm, quantise, structured_light_depth
 
@@ -197,3 +200,43 @@ def test_the_structured_light_camera_is_noisier_far_away_steps_its_depth_and_lea
     kept = table & (depth > 0)
     spread = np.std(depth[kept] - out.depth[kept])
     assert 2.0 < spread < 8.0  # σ ≈ 3.3 mm at 1.2 m, and the disparity steps
+
+
+def test_scored_poses_a_tenth_of_the_diameter_off_are_aligned_onto_the_part_from_their_score_tiles(tless_models):
+    # The search's nearly right poses rank low until aligned (cornet.pose.scored_alignment).
+    rng = np.random.default_rng(8)
+    for obj_id in (7, 20, 29):
+        model = tless_models[obj_id]
+        truth = Pose(random_rotation(rng), np.array([rng.uniform(-40, 40), rng.uniform(-30, 30), 620.0]))
+        measured = _scene_depth(model, truth, rng, noise_mm=1.0)
+        too_far = _off(Pose(truth.R, truth.t * (1 + 0.1 * model.diameter / 620.0)), rng, 4.0, 3.0)
+        windows = score_windows(model, [too_far], CAMERA, (160, 120))
+        (aligned,) = align_scored(model, [too_far], windows, (160, 120), measured, CAMERA)
+        assert _mean_distance(model, too_far, truth) > 0.08 * model.diameter
+        # Coarse: five steps on a tile; the best results are aligned again at full resolution.
+        assert _mean_distance(model, aligned, truth) < 0.03 * model.diameter, obj_id
+
+
+def test_the_search_with_depth_aligns_its_scored_poses_only_where_told_and_still_finds_the_truth(tless_models):
+    model = tless_models[8]
+    corners = extract_corners(model)
+    rng = np.random.default_rng(9)
+    truth = Pose(random_rotation(rng), np.array([10.0, -20.0, 640.0]))
+    image = get_renderer().render([RenderObject(model, truth)], CAMERA).rgb
+    measured = _scene_depth(model, truth, rng, noise_mm=1.0)
+    # Corners whose arms read short put every first pose too far, as the detector's do.
+    points = corners.control_points(20.0)
+    facing = np.einsum("ij,nj->ni", truth.R, corners.outward) @ -truth.apply(corners.apex).T
+    seen = np.flatnonzero(np.diag(facing) > 0)
+    apex = truth.apply(points[seen, :1])
+    shrunk = apex + 0.85 * (truth.apply(points[seen].reshape(-1, 3)).reshape(-1, 7, 3) - apex)
+    detected = shrunk[..., :2] / shrunk[..., 2:] * [CAMERA.fx, CAMERA.fy] + [CAMERA.cx, CAMERA.cy]
+    settings = replace(PoseSettings().fast(), max_results=3)
+    found = {}
+    for align in (False, True):
+        times = StageTimes()
+        found[align] = estimate_poses(model, corners, detected, image, CAMERA, settings, times, depth=measured,
+                                      depth_settings=DepthSettings(align_scored=align))  # fmt: skip
+        assert (times.counts.get("aligned", 0) > 0) == align
+    for align in (False, True):
+        assert _mean_distance(model, found[align][0].pose, truth) < 0.05 * model.diameter, align

@@ -6,6 +6,8 @@ they agree with it and aligned to it.
   ``depth_score.depth_agreement``), and each ranking of the search is multiplied by the
   agreement ** ``exponent``: the poses refined against the image, restarted and returned are
   those the depth supports.
+  Before that, every scored pose is aligned to the depth from its score window
+  (``align_scored``: ``cornet.pose.scored_alignment``), its alignment kept where it ranks higher.
 - **After it** (``rank_with_depth``), for each returned pose, best first: the ``refine_top``
   best are aligned to the measured points, first along their ray by the median depth
   difference in their silhouette, then by point-to-plane ICP (``icp.icp_point_to_plane``)
@@ -52,6 +54,9 @@ class DepthSettings:
     exponent: float = 1.0
     # Pixels around a pose's projected bounding box in which the measured depth is read.
     margin_px: int = 12
+    # Every scored pose aligned to the depth in the search, before it is ranked
+    # (cornet.pose.scored_alignment): a pose a tenth of the diameter off ranks low until then.
+    align_scored: bool = True
 
     def __post_init__(self) -> None:
         if not self.tolerance > 0:

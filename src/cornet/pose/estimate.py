@@ -32,8 +32,9 @@
    (``depth_restarts``, ``cornet.pose.depth_restart``), each kept where a restart scores
    better and its corners do not object; the suppression of step 7 then runs again.
 
-With a depth image, every ranking above is multiplied by each pose's agreement with it
-(``cornet.pose.depth_refine``).
+With a depth image, the poses scored in step 5 are first aligned to it, each kept where its
+alignment ranks higher (``cornet.pose.scored_alignment``), and every ranking above is
+multiplied by each pose's agreement with it (``cornet.pose.depth_refine``).
 
 With ``mirrored_search``, a cyclic search is followed by a second one under all six
 relabellings (``label_orders`` "any"), and the two searches' results are ranked by confidence
@@ -74,6 +75,7 @@ from cornet.pose.ransac import (
 )
 from cornet.pose.refinement_memo import ClusterMemo, RefinedClusters, RefinementMemo
 from cornet.pose.score import image_gradients, masks_in_image, score_poses, score_poses_with_depth
+from cornet.pose.scored_alignment import align_scored
 from cornet.pose.separation import separations
 from cornet.threads import run_beside, thread_map
 
@@ -720,6 +722,26 @@ def _search(
     separation = separations(image, masks, windows, settings.score_crop)
     agreement = np.ones(len(poses)) if agreement is None else agreement
     exponent = depth_settings.exponent if depth is not None else 0.0
+    if depth is not None and depth_settings.align_scored:
+        # Nearly right poses score low on every count until aligned (cornet.pose.scored_alignment):
+        # each is replaced by its alignment where that one ranks higher.
+        aligned = align_scored(scoring_model, poses, windows, settings.score_crop, depth, camera,
+                               depth_settings.icp_start_distance, depth_settings.icp_end_fraction
+                               * depth_settings.tolerance)  # fmt: skip
+        aligned_scores, aligned_masks, aligned_windows, aligned_agreement = score_poses_with_depth(
+            scoring_model, aligned, image, camera, settings.score_crop, settings.orientation_score, gradient, depth,
+            depth_settings.tolerance, depth_settings.min_seen,
+        )  # fmt: skip
+        aligned_separation = separations(image, aligned_masks, aligned_windows, settings.score_crop)
+        before = scores * separation**settings.separation_exponent * agreement**exponent
+        after = aligned_scores * aligned_separation**settings.separation_exponent * aligned_agreement**exponent
+        better = np.flatnonzero(after > before)
+        times.counts["aligned"] = times.counts.get("aligned", 0) + len(better)
+        for k in better:
+            poses[k] = aligned[k]
+        scores[better], masks[better] = aligned_scores[better], aligned_masks[better]
+        separation[better], agreement[better] = aligned_separation[better], aligned_agreement[better]
+        windows = windows.replaced(better, aligned_windows)
 
     def ranked() -> np.ndarray:
         return scores * discount * separation**settings.separation_exponent * agreement**exponent

@@ -43,6 +43,14 @@ class ScoreWindows:
         """The windows of the poses ``index`` (M,) int."""
         return ScoreWindows([self.cameras[k] for k in index], self.scale[index], self.origin[index])
 
+    def replaced(self, index: np.ndarray, other: ScoreWindows) -> ScoreWindows:
+        """These windows with those of ``index`` (M,) int taken from ``other`` (of as many poses)."""
+        cameras, scale, origin = list(self.cameras), self.scale.copy(), self.origin.copy()
+        for k in index:
+            cameras[k] = other.cameras[k]
+        scale[index], origin[index] = other.scale[index], other.origin[index]
+        return ScoreWindows(cameras, scale, origin)
+
 
 def strongest_gradient(channels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(gx, gy) of the channel with the largest gradient at each pixel; channels (H, W, C)."""
