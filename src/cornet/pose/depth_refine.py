@@ -142,7 +142,7 @@ def align_to_depth(
     both = (rendered > 0) & (window.measured > 0)
     if both.sum() < 6:
         return pose, before, before
-    current = _along_ray(pose, float(np.median(window.measured[both] - rendered[both])))
+    current = moved_in_depth(pose, float(np.median(window.measured[both] - rendered[both])))
     for _ in range(2):  # the second from the surface visible at the first one's end
         view = _rendered(model, current, camera, depth, settings)
         if view is None:
@@ -168,7 +168,7 @@ def align_to_depth(
     return pose, before, before
 
 
-def _along_ray(pose: Pose, shift: float) -> Pose:
+def moved_in_depth(pose: Pose, shift: float) -> Pose:
     """``pose`` moved along the ray through its origin so that its depth changes by ``shift`` mm:
     the same place in the image, nearer or farther."""
     z = float(pose.t[2])

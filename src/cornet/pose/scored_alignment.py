@@ -15,8 +15,10 @@ import numpy as np
 from cornet.depth import backproject
 from cornet.geometry import Camera, Pose
 from cornet.mesh import CadModel
+from cornet.pose.depth_refine import moved_in_depth
 from cornet.pose.depth_score import window_depth
 from cornet.pose.icp import icp_point_to_plane
+from cornet.pose.score import ScoreWindows
 from cornet.render import get_renderer
 
 # Model points and ICP iterations of an alignment: it runs for every scored pose (up to 256
@@ -29,7 +31,7 @@ ICP_ITERATIONS = 5
 def align_scored(
     model: CadModel,
     poses: list[Pose],
-    windows,
+    windows: ScoreWindows,
     crop: tuple[int, int],
     depth: np.ndarray,
     camera: Camera,
@@ -58,9 +60,7 @@ def align_scored(
         if both.sum() < 12:
             aligned.append(pose)
             continue
-        shift = float(np.median(measured[both] - rendered[both]))
-        z = float(pose.t[2])
-        start = Pose(pose.R, pose.t * (z + shift) / z) if z > 0 and z + shift > 1.0 else pose
+        start = moved_in_depth(pose, float(np.median(measured[both] - rendered[both])))
         seen = rendered > 0
         points = backproject(rendered, windows.cameras[k])[seen].astype(np.float64)
         normals = tile[..., :3][seen].astype(np.float64)
